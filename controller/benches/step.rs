@@ -1,0 +1,59 @@
+//! One `Controller::step` with learning on, in Braking; and the network's
+//! forward pass alone for reference.
+
+use controller::{Controller, ControllerConfig, DriverInputs, Inputs, LeadInput, PatternPoint};
+use criterion::{Criterion, criterion_group, criterion_main};
+use std::hint::black_box;
+
+fn inputs(v: f64) -> Inputs {
+    Inputs {
+        wheel_speeds_mps: Some([v; 4]),
+        lead: Some(LeadInput {
+            valid: true,
+            dist_m: 43.0,
+            v_rel_mps: -v,
+        }),
+        driver: Some(DriverInputs {
+            armed: true,
+            ..Default::default()
+        }),
+        ..Default::default()
+    }
+}
+
+/// A controller that has just started braking.
+fn braking(mut c: Controller) -> Controller {
+    c.reset();
+    c.step(&inputs(30.0 / 3.6), 0.1);
+    c.step(&inputs(30.0 / 3.6), 0.1);
+    c
+}
+
+fn bench(c: &mut Criterion) {
+    let mut ctrl = braking(Controller::new(ControllerConfig::default()));
+    let mut k = 0u32;
+    c.bench_function("controller_step_learning", |b| {
+        b.iter(|| {
+            // Stay inside the pattern (40 cycles of 4 s), and keep a speed
+            // error so that every step computes feedback and learns.
+            if k.is_multiple_of(40) {
+                ctrl = braking(ctrl.clone());
+            }
+            k += 1;
+            let v = 8.0 + f64::from(k % 7) * 0.01;
+            black_box(ctrl.step(black_box(&inputs(v)), 0.1))
+        });
+    });
+    let ctrl = Controller::new(ControllerConfig::default());
+    let p = PatternPoint {
+        v_mps: 5.0,
+        a_mps2: 1.0,
+        s_m: 0.0,
+    };
+    c.bench_function("network_forward", |b| {
+        b.iter(|| black_box(ctrl.feedforward_a(black_box(&p))));
+    });
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

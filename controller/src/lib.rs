@@ -1,0 +1,42 @@
+//! felbrake's control law: the paper's method as a pure library.
+//!
+//! Ohno, Suzuki, Aoki, Takahasi and Sugimoto, "Neural network control for
+//! automatic braking control system", Neural Networks 7(8), 1994:
+//!
+//! - [`pattern`]: the desired velocity and deceleration from the
+//!   minimum-jerk criterion (appendix, eqns A5-A20);
+//! - [`network`]: the three-layer feedforward network with twelve sigmoid
+//!   hidden units (Figure 5) and its gradient;
+//! - [`Controller`]: `I_s = K_p (V_v - V_d) + F(V_d, G_d; W)` (eqn 1) with
+//!   feedback-error learning `W <- W + eta (dF/dW)^T I_fb` once per cycle
+//!   (eqn 2), inside a supervisor (Standby, Armed, Braking, Holding, Fault)
+//!   and an output guard (clamp, slew limit, no NaN).
+//!
+//! Nothing here does I/O or reads a clock: the caller passes the inputs and
+//! the cycle time, and [`Controller::step`] returns every internal term so
+//! that it can be logged. `step` does not allocate.
+//!
+//! ```
+//! use controller::{Controller, ControllerConfig, DriverInputs, Inputs, LeadInput};
+//! let mut c = Controller::new(ControllerConfig::default());
+//! let driver = Some(DriverInputs { armed: true, ..Default::default() });
+//! let v = 30.0 / 3.6;
+//! let lead = Some(LeadInput { valid: true, dist_m: 43.0, v_rel_mps: -v });
+//! let inputs = Inputs { wheel_speeds_mps: Some([v; 4]), lead, driver, ..Default::default() };
+//! c.step(&inputs, 0.1); // Standby -> Armed
+//! let out = c.step(&inputs, 0.1); // Armed -> Braking, planned over 40 m
+//! assert_eq!(out.state, can_defs::CtrlState::Braking);
+//! assert!((out.l_s_m - 40.0).abs() < 1e-9);
+//! ```
+#![deny(missing_docs)]
+
+pub mod config;
+pub mod network;
+pub mod pattern;
+mod supervisor;
+
+pub use can_defs::{CtrlState, FaultCode};
+pub use config::{ConfigError, ControllerConfig, G_MPS2, NetworkConfig};
+pub use network::{Network, WeightsError, WeightsFile};
+pub use pattern::{Pattern, PatternError, PatternPoint};
+pub use supervisor::{Controller, DriverInputs, Flags, Inputs, LeadInput, Outputs};

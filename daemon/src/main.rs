@@ -1,0 +1,107 @@
+//! `felbrake`: the command-line entry point.
+
+use std::io::Write;
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use controller::{G_MPS2, Pattern};
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "felbrake",
+    version,
+    about = "Automatic braking to a stop behind a stopped vehicle (Ohno et al. 1994)",
+    long_about = "felbrake brakes a car smoothly to a stop at a set gap behind a stopped \
+                  vehicle ahead: a minimum-jerk desired pattern, a feedforward neural network \
+                  trained online by feedback-error learning, and a proportional feedback term."
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Print the minimum-jerk desired pattern (paper, eqns A5-A20) as CSV.
+    ///
+    /// Columns: time (s), desired velocity (km/h and m/s), desired
+    /// deceleration (m/s^2 and G), distance travelled (m). The header
+    /// comment gives T0 and T1.
+    Pattern {
+        /// Initial speed V_in, km/h.
+        #[arg(long, default_value_t = 30.0)]
+        v_kph: f64,
+        /// Maximum deceleration A_max, in G (1 G = 9.8 m/s^2).
+        #[arg(long, default_value_t = 0.2)]
+        a_max_g: f64,
+        /// Travel distance L_s to the stop point, m.
+        #[arg(long, default_value_t = 40.0)]
+        dist_m: f64,
+        /// Time step of the table, s.
+        #[arg(long, default_value_t = 0.1)]
+        step_s: f64,
+    },
+}
+
+fn print_pattern(v_kph: f64, a_max_g: f64, dist_m: f64, step_s: f64) -> Result<()> {
+    anyhow::ensure!(
+        step_s.is_finite() && step_s >= 1e-3,
+        "--step-s must be at least 0.001 s, got {step_s}"
+    );
+    let p = Pattern::new(v_kph / 3.6, a_max_g * G_MPS2, dist_m)
+        .with_context(|| format!("no pattern for {v_kph} km/h, {a_max_g} G, {dist_m} m"))?;
+    let mut out = std::io::BufWriter::new(std::io::stdout().lock());
+    writeln!(
+        out,
+        "# V_in {:.3} m/s, A_max {:.3} m/s^2, L_s {:.3} m: T0 {:.3} s, T1 {:.3} s, stop at {:.3} s",
+        p.v_in_mps(),
+        p.a_max_mps2(),
+        p.l_s_m(),
+        p.t0_s(),
+        p.t1_s(),
+        p.duration_s()
+    )?;
+    writeln!(out, "t_s,v_des_kph,v_des_mps,a_des_mps2,a_des_g,s_des_m")?;
+    let n = (p.duration_s() / step_s).ceil() as u64;
+    for k in 0..=n {
+        let t = (k as f64 * step_s).min(p.duration_s());
+        let q = p.at(t);
+        writeln!(
+            out,
+            "{t:.3},{:.3},{:.4},{:.4},{:.4},{:.3}",
+            q.v_mps * 3.6,
+            q.v_mps,
+            q.a_mps2,
+            q.a_mps2 / G_MPS2,
+            q.s_m
+        )?;
+    }
+    out.flush()?;
+    Ok(())
+}
+
+/// A closed pipe (`felbrake pattern | head`) ends the output, not the program
+/// with an error.
+fn quiet_broken_pipe(r: Result<()>) -> Result<()> {
+    match r {
+        Err(e)
+            if e.downcast_ref::<std::io::Error>()
+                .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe) =>
+        {
+            Ok(())
+        }
+        other => other,
+    }
+}
+
+fn main() -> Result<()> {
+    let cli = Cli::parse();
+    quiet_broken_pipe(match cli.command {
+        Command::Pattern {
+            v_kph,
+            a_max_g,
+            dist_m,
+            step_s,
+        } => print_pattern(v_kph, a_max_g, dist_m, step_s),
+    })
+}
