@@ -41,10 +41,12 @@
 mod bits;
 pub mod e2e;
 mod error;
+mod frame;
 mod messages;
 mod signal;
 
 pub use error::{Error, Result};
+pub use frame::Frame;
 pub use messages::{
     ALL_IDS, BrakeCmd, BrakeCtrlStatus, BrakePressure, CtrlState, DriverInput, FaultCode,
     LeadObject, WheelSpeeds,

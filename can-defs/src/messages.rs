@@ -149,14 +149,14 @@ macro_rules! message {
 message! {
     /// `WHEEL_SPEEDS` (0x1A0): the four wheel speeds, from the vehicle every 10 ms.
     WheelSpeeds = "WHEEL_SPEEDS", id 0x1A0, data_id 0x0101, period_ms 10;
-    /// Front left wheel speed, km/h.
-    fl_kph: f64 = sig("WHEEL_SPEED_FL", 12, 13, false, 0.01, 0.0, 81.91, "km/h");
+    /// Front left wheel speed, km/h (raw 0x1FFF, not available, is out of range).
+    fl_kph: f64 = sig("WHEEL_SPEED_FL", 12, 13, false, 0.01, 0.0, 81.9, "km/h");
     /// Front right wheel speed, km/h.
-    fr_kph: f64 = sig("WHEEL_SPEED_FR", 25, 13, false, 0.01, 0.0, 81.91, "km/h");
+    fr_kph: f64 = sig("WHEEL_SPEED_FR", 25, 13, false, 0.01, 0.0, 81.9, "km/h");
     /// Rear left wheel speed, km/h.
-    rl_kph: f64 = sig("WHEEL_SPEED_RL", 38, 13, false, 0.01, 0.0, 81.91, "km/h");
+    rl_kph: f64 = sig("WHEEL_SPEED_RL", 38, 13, false, 0.01, 0.0, 81.9, "km/h");
     /// Rear right wheel speed, km/h.
-    rr_kph: f64 = sig("WHEEL_SPEED_RR", 51, 13, false, 0.01, 0.0, 81.91, "km/h");
+    rr_kph: f64 = sig("WHEEL_SPEED_RR", 51, 13, false, 0.01, 0.0, 81.9, "km/h");
 }
 
 message! {

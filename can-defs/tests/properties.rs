@@ -14,7 +14,7 @@ fn close(a: f64, b: f64, lsb: f64) -> bool {
 
 proptest! {
     #[test]
-    fn wheel_speeds_round_trip(v in prop::array::uniform4(0.0f64..=81.91), c in 0u8..15) {
+    fn wheel_speeds_round_trip(v in prop::array::uniform4(0.0f64..=81.9), c in 0u8..15) {
         let m = WheelSpeeds::new(v[0], v[1], v[2], v[3]).unwrap();
         let bytes = Sender::starting_at(c).protect(m).into_bytes();
         let d = WheelSpeeds::try_from(&bytes[..]).unwrap();
