@@ -59,6 +59,10 @@ mod tests {
         assert_eq!(f.data, [1, 2, 0, 0, 0, 0, 0, 0]);
         let mut f = f;
         f.len = 200;
-        assert_eq!(f.payload().len(), 8, "a corrupt length never reads past the array");
+        assert_eq!(
+            f.payload().len(),
+            8,
+            "a corrupt length never reads past the array"
+        );
     }
 }

@@ -32,11 +32,13 @@
 
 pub mod config;
 pub mod network;
+pub mod node;
 pub mod pattern;
 mod supervisor;
 
 pub use can_defs::{CtrlState, FaultCode};
 pub use config::{ConfigError, ControllerConfig, G_MPS2, NetworkConfig};
 pub use network::{Network, WeightsError, WeightsFile};
+pub use node::{ControlNode, CycleOutput, Freshness, NodeConfig, RxCounters, Verdict};
 pub use pattern::{Pattern, PatternError, PatternPoint};
 pub use supervisor::{Controller, DriverInputs, Flags, Inputs, LeadInput, Outputs};

@@ -1,0 +1,433 @@
+//! The controller as a node on the CAN bus: frames in, frames out.
+//!
+//! Every received frame goes through [`ControlNode::on_frame`], which checks
+//! it (length, E2E checksum and counter, ranges) and keeps the newest valid
+//! one per message. Once per control period [`ControlNode::cycle`] turns the
+//! fresh ones into [`Inputs`] (a message with no valid frame within its
+//! timeout counts as absent), steps the [`Controller`] and encodes
+//! `BRAKE_CMD` and `BRAKE_CTRL_STATUS`. The daemon calls this with frames
+//! from a socket and the monotonic clock; the lockstep simulation and replay
+//! with simulated ones. No I/O, no clock, no allocation.
+
+use can_defs::e2e::{Receiver, RxKind, RxStats, Sender};
+use can_defs::{
+    BrakeCmd, BrakeCtrlStatus, BrakePressure, DriverInput, FaultCode, Frame, LeadObject, Message,
+    WheelSpeeds,
+};
+use serde::{Deserialize, Serialize};
+
+use crate::supervisor::{Controller, DriverInputs, Inputs, LeadInput, Outputs};
+
+/// Receive timeouts and counter tolerance.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NodeConfig {
+    /// `WHEEL_SPEEDS` counts as stale after this long without a valid frame, ms.
+    pub timeout_wheel_speeds_ms: u32,
+    /// `BRAKE_PRESSURE` timeout, ms.
+    pub timeout_brake_pressure_ms: u32,
+    /// `LEAD_OBJECT` timeout, ms.
+    pub timeout_lead_object_ms: u32,
+    /// `DRIVER_INPUT` timeout, ms.
+    pub timeout_driver_input_ms: u32,
+    /// Largest accepted step of the E2E counter between valid frames.
+    pub max_delta_counter: u8,
+}
+
+impl Default for NodeConfig {
+    /// Three periods of each message, five for the radar.
+    fn default() -> Self {
+        Self {
+            timeout_wheel_speeds_ms: 3 * WheelSpeeds::PERIOD_MS,
+            timeout_brake_pressure_ms: 3 * BrakePressure::PERIOD_MS,
+            timeout_lead_object_ms: 5 * LeadObject::PERIOD_MS,
+            timeout_driver_input_ms: 3 * DriverInput::PERIOD_MS,
+            max_delta_counter: 2,
+        }
+    }
+}
+
+/// Whether each input was fresh this cycle, and how old its newest valid frame was.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+pub struct Freshness {
+    /// `WHEEL_SPEEDS` fresh.
+    pub wheel_speeds: bool,
+    /// `LEAD_OBJECT` fresh.
+    pub lead_object: bool,
+    /// `BRAKE_PRESSURE` fresh.
+    pub brake_pressure: bool,
+    /// `DRIVER_INPUT` fresh.
+    pub driver_input: bool,
+    /// Age of the newest valid `WHEEL_SPEEDS`, ns (`u64::MAX`: never).
+    pub wheel_speeds_age_ns: u64,
+    /// Age of the newest valid `LEAD_OBJECT`, ns.
+    pub lead_object_age_ns: u64,
+    /// Age of the newest valid `BRAKE_PRESSURE`, ns.
+    pub brake_pressure_age_ns: u64,
+    /// Age of the newest valid `DRIVER_INPUT`, ns.
+    pub driver_input_age_ns: u64,
+}
+
+/// What became of one received frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Verdict {
+    /// Valid; it is now the newest of its message.
+    Accepted,
+    /// Rejected, for this reason.
+    Rejected(RxKind),
+    /// Not a message felbrake reads.
+    Ignored,
+}
+
+/// Receive counters of the four input messages.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+pub struct RxCounters {
+    /// `WHEEL_SPEEDS`.
+    pub wheel_speeds: RxStats,
+    /// `LEAD_OBJECT`.
+    pub lead_object: RxStats,
+    /// `BRAKE_PRESSURE`.
+    pub brake_pressure: RxStats,
+    /// `DRIVER_INPUT`.
+    pub driver_input: RxStats,
+    /// Frames of other IDs.
+    pub ignored: u64,
+}
+
+#[derive(Debug, Clone)]
+struct Track<M> {
+    rx: Receiver<M>,
+    newest: Option<(M, u64)>,
+    timeout_ns: u64,
+    stale: bool,
+}
+
+impl<M: Message> Track<M> {
+    fn new(timeout_ms: u32, max_delta: u8) -> Self {
+        Self {
+            rx: Receiver::new(max_delta),
+            newest: None,
+            timeout_ns: u64::from(timeout_ms) * 1_000_000,
+            stale: true,
+        }
+    }
+
+    fn on_frame(&mut self, data: &[u8], t_ns: u64) -> Verdict {
+        match self.rx.receive(data) {
+            Ok(acc) => {
+                self.newest = Some((acc.message, t_ns));
+                Verdict::Accepted
+            }
+            Err(e) => Verdict::Rejected(e.kind()),
+        }
+    }
+
+    /// The newest valid message if it is within its timeout at `now_ns`,
+    /// with its age. A track that went stale forgets its counter, so that
+    /// the sender's first frame after the gap is accepted.
+    fn fresh(&mut self, now_ns: u64) -> (Option<M>, u64) {
+        let Some((m, t)) = self.newest else {
+            return (None, u64::MAX);
+        };
+        let age = now_ns.saturating_sub(t);
+        if age <= self.timeout_ns {
+            self.stale = false;
+            (Some(m), age)
+        } else {
+            if !self.stale {
+                self.rx.resync();
+                self.stale = true;
+            }
+            (None, age)
+        }
+    }
+}
+
+/// One cycle's result, with everything needed to log it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CycleOutput {
+    /// The controller's inputs, as assembled from the fresh frames.
+    pub inputs: Inputs,
+    /// The controller's outputs.
+    pub outputs: Outputs,
+    /// Freshness of each input.
+    pub fresh: Freshness,
+    /// The `BRAKE_CMD` frame to send.
+    pub cmd: Frame,
+    /// The `BRAKE_CTRL_STATUS` frame to send.
+    pub status: Frame,
+}
+
+/// The controller with its receive and send side of the bus.
+#[derive(Debug, Clone)]
+pub struct ControlNode {
+    ctrl: Controller,
+    cfg: NodeConfig,
+    wheel: Track<WheelSpeeds>,
+    lead: Track<LeadObject>,
+    pressure: Track<BrakePressure>,
+    driver: Track<DriverInput>,
+    ignored: u64,
+    tx_cmd: Sender<BrakeCmd>,
+    tx_status: Sender<BrakeCtrlStatus>,
+}
+
+fn kph_to_mps(v: f64) -> f64 {
+    v / 3.6
+}
+
+impl ControlNode {
+    /// A node around `ctrl`.
+    pub fn new(ctrl: Controller, cfg: NodeConfig) -> Self {
+        let d = cfg.max_delta_counter;
+        Self {
+            ctrl,
+            cfg,
+            wheel: Track::new(cfg.timeout_wheel_speeds_ms, d),
+            lead: Track::new(cfg.timeout_lead_object_ms, d),
+            pressure: Track::new(cfg.timeout_brake_pressure_ms, d),
+            driver: Track::new(cfg.timeout_driver_input_ms, d),
+            ignored: 0,
+            tx_cmd: Sender::new(),
+            tx_status: Sender::new(),
+        }
+    }
+
+    /// The controller.
+    pub fn controller(&self) -> &Controller {
+        &self.ctrl
+    }
+    /// The controller, to change weights or learning.
+    pub fn controller_mut(&mut self) -> &mut Controller {
+        &mut self.ctrl
+    }
+    /// The node's configuration.
+    pub fn config(&self) -> &NodeConfig {
+        &self.cfg
+    }
+
+    /// Receive counters so far.
+    pub fn counters(&self) -> RxCounters {
+        RxCounters {
+            wheel_speeds: *self.wheel.rx.stats(),
+            lead_object: *self.lead.rx.stats(),
+            brake_pressure: *self.pressure.rx.stats(),
+            driver_input: *self.driver.rx.stats(),
+            ignored: self.ignored,
+        }
+    }
+
+    /// Forgets every counter state (after a bus restart), so that the first
+    /// valid frame of each message is accepted whatever its counter.
+    pub fn resync(&mut self) {
+        self.wheel.rx.resync();
+        self.lead.rx.resync();
+        self.pressure.rx.resync();
+        self.driver.rx.resync();
+    }
+
+    /// Checks one received frame and keeps it if valid.
+    pub fn on_frame(&mut self, f: &Frame) -> Verdict {
+        let data = f.payload();
+        match f.id {
+            WheelSpeeds::ID => self.wheel.on_frame(data, f.t_ns),
+            LeadObject::ID => self.lead.on_frame(data, f.t_ns),
+            BrakePressure::ID => self.pressure.on_frame(data, f.t_ns),
+            DriverInput::ID => self.driver.on_frame(data, f.t_ns),
+            _ => {
+                self.ignored = self.ignored.saturating_add(1);
+                Verdict::Ignored
+            }
+        }
+    }
+
+    /// One control cycle at `now_ns`, `dt_s` after the previous one;
+    /// `io_fault` is a fault of the bus itself (bus-off, interface down).
+    pub fn cycle(&mut self, now_ns: u64, dt_s: f64, io_fault: Option<FaultCode>) -> CycleOutput {
+        let (wheel, wheel_age) = self.wheel.fresh(now_ns);
+        let (lead, lead_age) = self.lead.fresh(now_ns);
+        let (pressure, pressure_age) = self.pressure.fresh(now_ns);
+        let (driver, driver_age) = self.driver.fresh(now_ns);
+        let fresh = Freshness {
+            wheel_speeds: wheel.is_some(),
+            lead_object: lead.is_some(),
+            brake_pressure: pressure.is_some(),
+            driver_input: driver.is_some(),
+            wheel_speeds_age_ns: wheel_age,
+            lead_object_age_ns: lead_age,
+            brake_pressure_age_ns: pressure_age,
+            driver_input_age_ns: driver_age,
+        };
+        let inputs = Inputs {
+            wheel_speeds_mps: wheel.map(|w| w.all_kph().map(kph_to_mps)),
+            lead: lead.map(|l| LeadInput {
+                valid: l.valid(),
+                dist_m: l.distance_m(),
+                v_rel_mps: l.rel_speed_mps(),
+            }),
+            driver: driver.map(|d| DriverInputs {
+                armed: d.arm_switch(),
+                brake_pedal: d.brake_pedal(),
+                accel_pedal_pct: d.accel_pedal_pct(),
+            }),
+            brake_pressure_pa: pressure.map(|p| p.pressure_mpa() * 1e6),
+            io_fault,
+        };
+        let outputs = self.ctrl.step(&inputs, dt_s);
+        let cmd = self.tx_cmd.protect(brake_cmd(&outputs));
+        let status = self.tx_status.protect(status(&outputs));
+        CycleOutput {
+            inputs,
+            outputs,
+            fresh,
+            cmd: Frame::of(&cmd, now_ns),
+            status: Frame::of(&status, now_ns),
+        }
+    }
+}
+
+fn brake_cmd(o: &Outputs) -> BrakeCmd {
+    // The guard keeps i_cmd in [0, i_max] and i_max <= 5 A, the signal's
+    // range; the clamp only makes that local.
+    let i = if o.i_cmd_a.is_finite() {
+        o.i_cmd_a.clamp(0.0, 5.0)
+    } else {
+        0.0
+    };
+    BrakeCmd::new(o.request, i).unwrap_or_else(|_| release())
+}
+
+fn release() -> BrakeCmd {
+    BrakeCmd::from_bytes_unchecked([0; 8])
+}
+
+fn status(o: &Outputs) -> BrakeCtrlStatus {
+    let sat = |v: f64, lo: f64, hi: f64| if v.is_finite() { v.clamp(lo, hi) } else { 0.0 };
+    let fault = if o.fault == FaultCode::None && o.flags.nan_fallback {
+        FaultCode::NonFinite
+    } else {
+        o.fault
+    };
+    BrakeCtrlStatus::new(
+        o.state as u8,
+        fault as u8,
+        sat(o.i_ff_a, -2.048, 2.047),
+        sat(o.i_fb_a, -2.048, 2.047),
+        sat(o.v_des_mps * 3.6, 0.0, 655.35),
+    )
+    .unwrap_or_else(|_| BrakeCtrlStatus::from_bytes_unchecked([0; 8]))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::ControllerConfig;
+    use can_defs::CtrlState;
+    use can_defs::e2e::stamp;
+
+    const MS: u64 = 1_000_000;
+
+    fn node() -> ControlNode {
+        ControlNode::new(
+            Controller::new(ControllerConfig::default()),
+            NodeConfig::default(),
+        )
+    }
+
+    fn frames(t_ns: u64, counter: u8, v_kph: f64, dist_m: f64) -> [Frame; 4] {
+        let w = stamp(
+            WheelSpeeds::new(v_kph, v_kph, v_kph, v_kph).unwrap(),
+            counter,
+        );
+        let l = stamp(
+            LeadObject::new(true, dist_m, -v_kph / 3.6).unwrap(),
+            counter,
+        );
+        let p = stamp(BrakePressure::new(0.5).unwrap(), counter);
+        let d = stamp(DriverInput::new(true, false, 0.0).unwrap(), counter);
+        [
+            Frame::of(&w, t_ns),
+            Frame::of(&l, t_ns),
+            Frame::of(&p, t_ns),
+            Frame::of(&d, t_ns),
+        ]
+    }
+
+    #[test]
+    fn frames_become_inputs_and_commands_come_out_protected() {
+        let mut n = node();
+        for f in frames(0, 0, 30.0, 100.0) {
+            assert_eq!(n.on_frame(&f), Verdict::Accepted);
+        }
+        let out = n.cycle(5 * MS, 0.1, None);
+        assert!(out.fresh.wheel_speeds && out.fresh.driver_input);
+        assert_eq!(out.fresh.wheel_speeds_age_ns, 5 * MS);
+        let w = out.inputs.wheel_speeds_mps.unwrap();
+        assert!((w[0] - 30.0 / 3.6).abs() < 1e-9);
+        assert!((out.inputs.brake_pressure_pa.unwrap() - 0.5e6).abs() < 1e-6);
+        assert_eq!(out.outputs.state, CtrlState::Armed);
+        let cmd = BrakeCmd::try_from(out.cmd.payload()).unwrap();
+        assert!(!cmd.request());
+        let st = BrakeCtrlStatus::try_from(out.status.payload()).unwrap();
+        assert_eq!(st.state(), CtrlState::Armed as u8);
+        // The next cycle's frames carry the next counter.
+        let out2 = n.cycle(105 * MS, 0.1, None);
+        assert_eq!(BrakeCmd::try_from(out2.cmd.payload()).unwrap().counter(), 1);
+    }
+
+    #[test]
+    fn stale_messages_are_absent_and_the_counter_resyncs() {
+        let mut n = node();
+        for f in frames(0, 3, 30.0, 100.0) {
+            n.on_frame(&f);
+        }
+        // 30 ms wheel timeout: fresh at 30 ms, stale at 31 ms.
+        assert!(n.cycle(30 * MS, 0.1, None).fresh.wheel_speeds);
+        let out = n.cycle(31 * MS, 0.1, None);
+        assert!(!out.fresh.wheel_speeds && out.inputs.wheel_speeds_mps.is_none());
+        assert!(out.fresh.driver_input, "driver input has 300 ms");
+        // After the gap, a frame with any counter is taken.
+        let w = stamp(WheelSpeeds::new(1.0, 1.0, 1.0, 1.0).unwrap(), 11);
+        assert_eq!(n.on_frame(&Frame::of(&w, 40 * MS)), Verdict::Accepted);
+    }
+
+    #[test]
+    fn bad_frames_are_counted_per_message_and_change_nothing() {
+        let mut n = node();
+        let [w, l, _, _] = frames(0, 0, 30.0, 100.0);
+        n.on_frame(&w);
+        let mut bad = w;
+        bad.data[3] ^= 0x40;
+        assert_eq!(n.on_frame(&bad), Verdict::Rejected(RxKind::BadChecksum));
+        assert_eq!(n.on_frame(&w), Verdict::Rejected(RxKind::CounterRepeated));
+        let short = Frame::new(WheelSpeeds::ID, &w.data[..5], 0);
+        assert_eq!(n.on_frame(&short), Verdict::Rejected(RxKind::WrongLength));
+        assert_eq!(n.on_frame(&Frame::new(0x7FF, &[1], 0)), Verdict::Ignored);
+        n.on_frame(&l);
+        let c = n.counters();
+        assert_eq!((c.wheel_speeds.ok, c.wheel_speeds.rejected()), (1, 3));
+        assert_eq!((c.lead_object.ok, c.ignored), (1, 1));
+        let out = n.cycle(MS, 0.1, None);
+        assert!((out.inputs.wheel_speeds_mps.unwrap()[0] - 30.0 / 3.6).abs() < 1e-9);
+    }
+
+    #[test]
+    fn braking_fault_is_visible_in_the_status_frame() {
+        let mut n = node();
+        let mut t = 0;
+        for k in 0..3u8 {
+            for f in frames(t, k, 30.0, 43.0) {
+                n.on_frame(&f);
+            }
+            n.cycle(t + MS, 0.1, None);
+            t += 100 * MS;
+        }
+        assert_eq!(n.controller().state(), CtrlState::Braking);
+        // Nothing more arrives: the wheel speeds go stale.
+        let out = n.cycle(t, 0.1, None);
+        let st = BrakeCtrlStatus::try_from(out.status.payload()).unwrap();
+        assert_eq!(st.state(), CtrlState::Fault as u8);
+        assert_eq!(st.fault_code(), FaultCode::WheelSpeedStale as u8);
+        assert!(BrakeCmd::try_from(out.cmd.payload()).unwrap().request());
+    }
+}
