@@ -44,6 +44,8 @@ mod error;
 mod frame;
 mod messages;
 mod signal;
+#[cfg(feature = "socketcan")]
+pub mod socket;
 
 pub use error::{Error, Result};
 pub use frame::Frame;

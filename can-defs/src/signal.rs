@@ -85,6 +85,12 @@ impl Signal {
         Ok(())
     }
 
+    /// Stores a raw value without any check: for fault injection (an ECU
+    /// sending "not available" or garbage) and tests, never for normal sending.
+    pub fn encode_raw(&self, bytes: &mut [u8; 8], raw: u64) {
+        bits::set(bytes, self.start, self.len, raw);
+    }
+
     /// Stores a flag (a one-bit signal).
     pub fn encode_bool(&self, bytes: &mut [u8; 8], value: bool) {
         bits::set(bytes, self.start, self.len, u64::from(value));

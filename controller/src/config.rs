@@ -93,8 +93,12 @@ pub struct ControllerConfig {
     pub i_fallback_a: f64,
     /// Accelerator travel above which the driver overrides, %.
     pub accel_override_pct: f64,
-    /// No learning below this measured speed, m/s (0: learn down to rest).
-    pub learn_v_min_mps: f64,
+    /// The wheel speed sensors' low-speed cut-off, m/s: below it they read
+    /// 0. While braking, a reading of 0 is taken as "somewhere below the
+    /// cut-off" (the pattern's speed, at most the cut-off), and learning
+    /// pauses, because the velocity error is unknown (0: sensors read down
+    /// to rest).
+    pub v_sensor_min_mps: f64,
     /// The feedforward network.
     pub network: NetworkConfig,
 }
@@ -120,7 +124,7 @@ impl Default for ControllerConfig {
             i_hold_a: 1.0,
             i_fallback_a: 1.0,
             accel_override_pct: 5.0,
-            learn_v_min_mps: 0.0,
+            v_sensor_min_mps: 3.0 / 3.6,
             network: NetworkConfig::default(),
         }
     }
@@ -221,7 +225,7 @@ impl ControllerConfig {
             100.0,
             "must be at most 100",
         );
-        c.non_negative("learn_v_min_mps", self.learn_v_min_mps);
+        c.non_negative("v_sensor_min_mps", self.v_sensor_min_mps);
         c.positive("network.v_norm_mps", self.network.v_norm_mps);
         c.positive("network.g_norm_mps2", self.network.g_norm_mps2);
         c.positive("network.output_scale_a", self.network.output_scale_a);

@@ -187,9 +187,12 @@ impl Controller {
         self.plan.as_ref().map(|p| &p.pattern)
     }
 
-    /// Back to Standby with the command released, keeping the weights.
+    /// Back to Standby with the command released, keeping the weights and
+    /// the count of updates.
     pub fn reset(&mut self) {
+        let updates = self.updates;
         *self = Self::with_network(self.cfg, self.net);
+        self.updates = updates;
     }
 
     fn normalise(&self, p: &PatternPoint) -> Vector2<f64> {
@@ -425,7 +428,14 @@ impl Controller {
 
         let scale = self.cfg.network.output_scale_a;
         let fw = self.net.forward(self.normalise(&p));
-        let v = v_meas.unwrap_or(p.v_mps);
+        // Below the sensors' cut-off the reading is 0 whatever the speed:
+        // assume the pattern is followed as far as the cut-off allows.
+        let below_cutoff = self.cfg.v_sensor_min_mps > 0.0 && v_meas == Some(0.0);
+        let v = match v_meas {
+            Some(_) if below_cutoff => p.v_mps.min(self.cfg.v_sensor_min_mps),
+            Some(v) => v,
+            None => p.v_mps,
+        };
         let i_fb = self.cfg.kp_a_per_mps * (v - p.v_mps);
         let i_fb = finite(i_fb).unwrap_or(0.0);
         let i_ff = match finite(scale * fw.y) {
@@ -447,7 +457,7 @@ impl Controller {
         let may_learn = self.cfg.learning
             && !out.flags.nan_fallback
             && !pushes_into_saturation
-            && v >= self.cfg.learn_v_min_mps
+            && !below_cutoff
             && self.cfg.eta > 0.0;
         if may_learn {
             let g = self.net.gradient(&fw);
@@ -815,6 +825,36 @@ mod tests {
         let w = *c.network();
         c.step(&inputs(V0 + 0.5, 43.0), DT);
         assert_eq!(*c.network(), w);
+    }
+
+    #[test]
+    fn a_zero_reading_means_below_the_sensor_cut_off() {
+        let mut c = Controller::new(cfg());
+        braking(&mut c);
+        // V_d is 8.33 m/s; a reading of 0 says "below 0.83 m/s".
+        let o = c.step(&inputs(0.0, 43.0), DT);
+        let cut = cfg().v_sensor_min_mps;
+        assert!((o.i_fb_a - cfg().kp_a_per_mps * (cut - o.v_des_mps)).abs() < 1e-9);
+        assert!(!o.learning, "the error is unknown");
+        // Once the pattern itself is below the cut-off, no feedback at all.
+        let mut c = Controller::new(cfg());
+        braking(&mut c);
+        let mut o = c.step(&inputs(V0, 43.0), DT);
+        let mut t = DT;
+        while o.v_des_mps > cut / 2.0 {
+            let v = c.pattern().unwrap().at(t).v_mps;
+            o = c.step(&inputs(if v < cut { 0.0 } else { v }, 43.0), DT);
+            t += DT;
+        }
+        assert!(o.i_fb_a.abs() < 1e-12 && !o.learning);
+        // With sensors that read down to rest, 0 is 0.
+        let mut c = Controller::new(ControllerConfig {
+            v_sensor_min_mps: 0.0,
+            ..cfg()
+        });
+        braking(&mut c);
+        let o = c.step(&inputs(0.0, 43.0), DT);
+        assert!((o.i_fb_a + cfg().kp_a_per_mps * o.v_des_mps).abs() < 1e-9);
     }
 
     proptest::proptest! {

@@ -6,6 +6,8 @@ use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use controller::{G_MPS2, Pattern};
 
+mod sim;
+
 #[derive(Parser, Debug)]
 #[command(
     name = "felbrake",
@@ -22,6 +24,14 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    /// Brake the virtual car to a stop in the lockstep simulation and print
+    /// the result.
+    ///
+    /// The controller and the virtual vehicle run in one process, frames
+    /// passing between them as bytes exactly as on the bus, as fast as the
+    /// CPU allows. Same scenario, same result. With --trials N the same
+    /// scenario runs N times and the controller keeps what it learned.
+    Sim(sim::SimArgs),
     /// Print the minimum-jerk desired pattern (paper, eqns A5-A20) as CSV.
     ///
     /// Columns: time (s), desired velocity (km/h and m/s), desired
@@ -97,6 +107,7 @@ fn quiet_broken_pipe(r: Result<()>) -> Result<()> {
 fn main() -> Result<()> {
     let cli = Cli::parse();
     quiet_broken_pipe(match cli.command {
+        Command::Sim(args) => sim::run(&args),
         Command::Pattern {
             v_kph,
             a_max_g,

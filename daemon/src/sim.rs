@@ -1,0 +1,147 @@
+//! `felbrake sim`: the lockstep simulation from the command line.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use controller::{Controller, Network};
+use vplant::{Lockstep, NoObserver, Scenario, Summary, TruthRecorder};
+
+/// Arguments of `felbrake sim`.
+#[derive(Debug, clap::Args)]
+pub struct SimArgs {
+    /// A built-in scenario (step1, step2, gen_20kph_0.2g, gen_30kph_0.15g,
+    /// mass_plus200, downgrade3) or a scenario file.
+    #[arg(long, default_value = "step2")]
+    pub scenario: String,
+    /// Runs of the scenario, learning carried over.
+    #[arg(long, default_value_t = 1)]
+    pub trials: u32,
+    /// Start from these weights (a felbrake weights file).
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// Save the weights after the last trial.
+    #[arg(long)]
+    pub save_weights: Option<PathBuf>,
+    /// Write the vehicle's ground truth of the last trial as CSV.
+    #[arg(long)]
+    pub truth: Option<PathBuf>,
+    /// Print the summary of each trial as JSON instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// A built-in scenario by name, or a scenario file by path.
+pub fn load_scenario(name_or_path: &str) -> Result<Scenario> {
+    if Path::new(name_or_path).exists() {
+        let text = std::fs::read_to_string(name_or_path)
+            .with_context(|| format!("reading scenario {name_or_path}"))?;
+        return Scenario::from_toml(&text).with_context(|| format!("scenario {name_or_path}"));
+    }
+    Ok(Scenario::builtin(name_or_path)?)
+}
+
+fn print_summary(out: &mut impl Write, trial: u32, s: &Summary) -> Result<()> {
+    writeln!(
+        out,
+        "trial {trial}: {} ended {:?} after {:.2} s",
+        s.scenario, s.end, s.duration_s
+    )?;
+    match s.braking_started_s {
+        Some(t) => writeln!(out, "  braking began at {t:.2} s")?,
+        None => writeln!(out, "  braking never began")?,
+    }
+    writeln!(
+        out,
+        "  stop: {} final speed {:.3} m/s, gap {:.2} m for a target of {:.2} m (error {:+.2} m), closest {:.2} m",
+        if s.stopped {
+            "at rest,"
+        } else {
+            "NOT at rest,"
+        },
+        s.final_speed_mps,
+        s.final_gap_m,
+        s.target_gap_m,
+        s.stop_error_m,
+        s.min_gap_m
+    )?;
+    if let Some(t) = s.time_to_stop_s {
+        writeln!(out, "  time to stop {t:.2} s")?;
+    }
+    writeln!(
+        out,
+        "  velocity error rms {:.3} m/s, max {:.3} m/s; feedback share {:.3}",
+        s.rms_v_error_mps, s.max_v_error_mps, s.feedback_share
+    )?;
+    writeln!(
+        out,
+        "  peak deceleration {:.2} m/s^2 ({:.3} G), peak jerk {:.2} m/s^3",
+        s.peak_decel_mps2,
+        s.peak_decel_mps2 / controller::G_MPS2,
+        s.peak_jerk_mps3
+    )?;
+    writeln!(
+        out,
+        "  final state {:?}; {} learning updates; commands rejected by the brake unit {}; frames rejected by felbrake {}",
+        s.final_state,
+        s.learning_updates,
+        s.brake_unit.rx.rejected(),
+        s.controller_rx.wheel_speeds.rejected()
+            + s.controller_rx.lead_object.rejected()
+            + s.controller_rx.brake_pressure.rejected()
+            + s.controller_rx.driver_input.rejected()
+    )?;
+    Ok(())
+}
+
+fn write_truth(path: &Path, steps: &[vplant::Truth]) -> Result<()> {
+    let f = std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+    let mut w = std::io::BufWriter::new(f);
+    writeln!(w, "{}", vplant::Truth::CSV_HEADER)?;
+    for t in steps {
+        writeln!(w, "{}", t.csv_row())?;
+    }
+    w.flush()?;
+    Ok(())
+}
+
+/// Runs `felbrake sim`.
+pub fn run(a: &SimArgs) -> Result<()> {
+    let sc = load_scenario(&a.scenario)?;
+    let mut ctrl = match &a.weights {
+        Some(p) => {
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            let net =
+                Network::from_json(&text).with_context(|| format!("weights {}", p.display()))?;
+            Controller::with_network(sc.controller, net)
+        }
+        None => Controller::new(sc.controller),
+    };
+    let mut out = std::io::stdout().lock();
+    let trials = a.trials.max(1);
+    for k in 1..=trials {
+        let mut sim = Lockstep::new(&sc, ctrl);
+        let summary = if k == trials && a.truth.is_some() {
+            let mut rec = TruthRecorder::default();
+            let s = sim.run(&mut rec);
+            if let Some(p) = &a.truth {
+                write_truth(p, &rec.steps)?;
+            }
+            s
+        } else {
+            sim.run(&mut NoObserver)
+        };
+        if a.json {
+            writeln!(out, "{}", serde_json::to_string(&summary)?)?;
+        } else {
+            print_summary(&mut out, k, &summary)?;
+        }
+        ctrl = sim.into_controller();
+    }
+    if let Some(p) = &a.save_weights {
+        std::fs::write(p, ctrl.network().to_json())
+            .with_context(|| format!("writing {}", p.display()))?;
+    }
+    Ok(())
+}

@@ -1,0 +1,408 @@
+//! The vehicle's side of the bus: the plant integrated at a fixed step, its
+//! sensors sent at their DBC periods with counters and checksums, and the
+//! brake unit that applies each valid BRAKE_CMD.
+//!
+//! Like a real brake unit, a command with a bad checksum or a stale counter
+//! is ignored and counted, and when commands stop arriving the last one is
+//! held for `cmd_hold_ms`, then released. Sender-side faults of the scenario
+//! (stuck counter, NaN, sensor dropout, a failing actuator) happen here;
+//! wire faults happen in [`crate::wire`]. Pure: time is the caller's.
+
+use can_defs::e2e::{Receiver, RxStats, Sender, stamp};
+use can_defs::{BrakeCmd, BrakePressure, DriverInput, Frame, LeadObject, Message, WheelSpeeds};
+
+use crate::actuator::Actuator;
+use crate::rng::Rng;
+use crate::scenario::{FaultKind, FaultSpec, Scenario};
+use crate::sensors::Sensors;
+use crate::vehicle::{Forces, Vehicle};
+
+/// The ground truth of one plant step.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize)]
+pub struct Truth {
+    /// Time, s.
+    pub t_s: f64,
+    /// Position of our front bumper, m.
+    pub x_m: f64,
+    /// Speed, m/s.
+    pub v_mps: f64,
+    /// Acceleration, m/s^2.
+    pub a_mps2: f64,
+    /// Brake pressure, Pa.
+    pub p_brake_pa: f64,
+    /// Brake force, N.
+    pub f_brake_n: f64,
+    /// Solenoid current applied by the brake unit, A.
+    pub i_applied_a: f64,
+    /// Gap to the lead vehicle's rear, m (infinite when there is none).
+    pub gap_m: f64,
+    /// Lead vehicle's speed, m/s.
+    pub v_lead_mps: f64,
+}
+
+/// Counts of the brake unit.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct BrakeUnitStats {
+    /// BRAKE_CMD receive outcomes.
+    pub rx: RxStats,
+    /// Times the last command expired and the brake was released.
+    pub timeouts: u64,
+}
+
+/// Sender-side faults and the ordinary sender of one message.
+#[derive(Debug, Clone)]
+struct Tx<M> {
+    sender: Sender<M>,
+    next_ns: u64,
+    period_ns: u64,
+    last_counter: u8,
+}
+
+impl<M: Message> Tx<M> {
+    fn new(offset_ns: u64) -> Self {
+        Self {
+            sender: Sender::new(),
+            next_ns: offset_ns,
+            period_ns: u64::from(M::PERIOD_MS) * 1_000_000,
+            last_counter: 0,
+        }
+    }
+
+    fn due(&mut self, now_ns: u64) -> bool {
+        if now_ns >= self.next_ns {
+            self.next_ns += self.period_ns;
+            true
+        } else {
+            false
+        }
+    }
+
+    /// The frame of `msg` as the sender puts it out at `now_ns`, with the
+    /// scenario's sender faults (NaN, stuck counter) applied.
+    fn finish(&mut self, msg: M, faults: &[FaultSpec], t_s: f64, now_ns: u64) -> Frame {
+        let msg = if fault_active(faults, FaultKind::Nan, t_s, M::ID) {
+            not_available(msg)
+        } else {
+            msg
+        };
+        let stuck = fault_active(faults, FaultKind::StuckCounter, t_s, M::ID);
+        Frame::of(&self.protect(msg, stuck), now_ns)
+    }
+
+    /// Protects `msg`, with the counter stuck if asked.
+    fn protect(&mut self, msg: M, stuck: bool) -> M {
+        if stuck {
+            stamp(msg, self.last_counter)
+        } else {
+            let m = self.sender.protect(msg);
+            self.last_counter = m.counter();
+            m
+        }
+    }
+}
+
+/// Writes raw all-ones into every unsigned signal: "not available".
+fn not_available<M: Message>(msg: M) -> M {
+    let mut bytes = msg.into_bytes();
+    for s in M::SIGNALS.iter().filter(|s| !s.signed && s.len > 1) {
+        s.encode_raw(&mut bytes, u64::MAX);
+    }
+    M::from_bytes_unchecked(bytes)
+}
+
+/// The car, its sensors and its brake unit on the bus.
+#[derive(Debug, Clone)]
+pub struct VehicleEcu {
+    sc: Scenario,
+    vehicle: Vehicle,
+    actuator: Actuator,
+    sensors: Sensors,
+    step_ns: u64,
+    t_ns: u64,
+    wheel: Tx<WheelSpeeds>,
+    pressure: Tx<BrakePressure>,
+    lead_tx: Tx<LeadObject>,
+    driver: Tx<DriverInput>,
+    rx_cmd: Receiver<BrakeCmd>,
+    cmd: Option<(BrakeCmd, u64)>,
+    cmd_expired: bool,
+    timeouts: u64,
+    lead_x_m: f64,
+    lead_v_mps: f64,
+    truth: Truth,
+    forces: Forces,
+}
+
+impl VehicleEcu {
+    /// The car at the start of the scenario.
+    pub fn new(sc: &Scenario) -> Self {
+        let step_s = f64::from(sc.ecu.step_us) * 1e-6;
+        let vehicle = Vehicle::new(sc.vehicle, sc.road, sc.drive);
+        let mut ecu = Self {
+            vehicle,
+            actuator: Actuator::new(sc.actuator, step_s),
+            sensors: Sensors::new(sc.sensors, Rng::new(sc.seed, 1)),
+            step_ns: u64::from(sc.ecu.step_us) * 1000,
+            t_ns: 0,
+            // Offsets spread the messages over the 10 ms grid.
+            wheel: Tx::new(1_000_000),
+            pressure: Tx::new(3_000_000),
+            lead_tx: Tx::new(5_000_000),
+            driver: Tx::new(7_000_000),
+            rx_cmd: Receiver::new(sc.ecu.max_delta_counter),
+            cmd: None,
+            cmd_expired: false,
+            timeouts: 0,
+            lead_x_m: sc.lead.distance_m,
+            lead_v_mps: sc.lead.v_kph / 3.6,
+            truth: Truth::default(),
+            forces: Forces::default(),
+            sc: sc.clone(),
+        };
+        ecu.truth = ecu.make_truth(0.0);
+        ecu
+    }
+
+    /// Time, ns.
+    pub fn t_ns(&self) -> u64 {
+        self.t_ns
+    }
+    /// Integration step, ns.
+    pub fn step_ns(&self) -> u64 {
+        self.step_ns
+    }
+    /// The ground truth after the last step.
+    pub fn truth(&self) -> Truth {
+        self.truth
+    }
+    /// The forces of the last step.
+    pub fn forces(&self) -> Forces {
+        self.forces
+    }
+    /// The car.
+    pub fn vehicle(&self) -> &Vehicle {
+        &self.vehicle
+    }
+    /// The brake unit's counts.
+    pub fn brake_unit_stats(&self) -> BrakeUnitStats {
+        BrakeUnitStats {
+            rx: *self.rx_cmd.stats(),
+            timeouts: self.timeouts,
+        }
+    }
+
+    /// A frame from the bus; only BRAKE_CMD concerns the car.
+    pub fn on_frame(&mut self, f: &Frame) {
+        if f.id != BrakeCmd::ID {
+            return;
+        }
+        if let Ok(acc) = self.rx_cmd.receive(f.payload()) {
+            self.cmd = Some((acc.message, f.t_ns));
+            self.cmd_expired = false;
+        }
+    }
+
+    /// The current the brake unit applies now.
+    fn applied_current_a(&mut self) -> f64 {
+        let hold_ns = (self.sc.ecu.cmd_hold_ms * 1e6) as u64;
+        match self.cmd {
+            Some((c, t)) if self.t_ns.saturating_sub(t) <= hold_ns && c.request() => {
+                c.solenoid_current_a()
+            }
+            Some((_, t)) if self.t_ns.saturating_sub(t) <= hold_ns => 0.0,
+            Some(_) => {
+                if !self.cmd_expired {
+                    self.cmd_expired = true;
+                    self.timeouts += 1;
+                    // Next command after a gap starts a new counter sequence.
+                    self.rx_cmd.resync();
+                }
+                0.0
+            }
+            None => 0.0,
+        }
+    }
+
+    fn make_truth(&self, i_a: f64) -> Truth {
+        let m = self.vehicle.motion();
+        Truth {
+            t_s: self.t_ns as f64 * 1e-9,
+            x_m: m.x_m,
+            v_mps: m.v_mps,
+            a_mps2: m.a_mps2,
+            p_brake_pa: self.actuator.pressure_pa(),
+            f_brake_n: self.forces.brake_n,
+            i_applied_a: i_a,
+            gap_m: if self.sc.lead.present {
+                self.lead_x_m - m.x_m
+            } else {
+                f64::INFINITY
+            },
+            v_lead_mps: self.lead_v_mps,
+        }
+    }
+
+    /// One plant step; frames that fall due are handed to `send`.
+    pub fn step(&mut self, mut send: impl FnMut(Frame)) {
+        let dt = self.step_ns as f64 * 1e-9;
+        let t = self.t_ns as f64 * 1e-9;
+        let efficiency = self
+            .sc
+            .faults
+            .iter()
+            .filter(|f| f.kind == FaultKind::ActuatorFailure && f.active(t))
+            .map(|f| f.efficiency)
+            .fold(1.0, f64::min);
+        self.actuator.set_efficiency(efficiency);
+        let i = self.applied_current_a();
+        let p = self.actuator.step(i, dt);
+        self.forces = self.vehicle.step(p, dt);
+        // The lead vehicle, braking to a stop if it was moving.
+        if self.lead_v_mps > 0.0 && t >= self.sc.lead.brake_at_s {
+            self.lead_v_mps = (self.lead_v_mps - self.sc.lead.decel_mps2 * dt).max(0.0);
+        }
+        self.lead_x_m += self.lead_v_mps * dt;
+        self.t_ns += self.step_ns;
+        self.truth = self.make_truth(i);
+        self.send_due(&mut send);
+    }
+
+    fn send_due(&mut self, send: &mut impl FnMut(Frame)) {
+        let now = self.t_ns;
+        let truth = self.truth;
+        let faults = &self.sc.faults;
+        let t_s = truth.t_s;
+        let dropout = |id| fault_active(faults, FaultKind::SensorDropout, t_s, id);
+        if self.wheel.due(now) && !dropout(WheelSpeeds::ID) {
+            let w = self.sensors.wheel_speeds_kph(truth.v_mps);
+            if let Ok(m) = WheelSpeeds::new(w[0], w[1], w[2], w[3]) {
+                send(self.wheel.finish(m, faults, t_s, now));
+            }
+        }
+        if self.pressure.due(now) && !dropout(BrakePressure::ID) {
+            let p = self.sensors.pressure_mpa(truth.p_brake_pa);
+            if let Ok(m) = BrakePressure::new(p) {
+                send(self.pressure.finish(m, faults, t_s, now));
+            }
+        }
+        if self.lead_tx.due(now) {
+            let lead = self
+                .sc
+                .lead
+                .present
+                .then_some((truth.gap_m, truth.v_lead_mps - truth.v_mps));
+            let mut r = self.sensors.radar(lead);
+            r.valid &= !dropout(LeadObject::ID);
+            if let Ok(m) = LeadObject::new(r.valid, r.dist_m, r.v_rel_mps) {
+                send(self.lead_tx.finish(m, faults, t_s, now));
+            }
+        }
+        if self.driver.due(now) && !dropout(DriverInput::ID) {
+            let d = self.sc.driver_at(t_s);
+            if let Ok(m) = DriverInput::new(d.arm, d.brake_pedal, d.accel_pct) {
+                send(self.driver.finish(m, faults, t_s, now));
+            }
+        }
+    }
+}
+
+/// A fault of `kind` hits message `id` at `t_s`.
+fn fault_active(faults: &[FaultSpec], kind: FaultKind, t_s: f64, id: u32) -> bool {
+    faults
+        .iter()
+        .any(|f| f.kind == kind && f.active(t_s) && f.hits(id))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use can_defs::e2e::RxKind;
+
+    fn scenario(extra: &str) -> Scenario {
+        Scenario::from_toml(&format!("name = \"t\"\nseed = 3\n{extra}")).unwrap()
+    }
+
+    fn run_ms(ecu: &mut VehicleEcu, ms: u64) -> Vec<Frame> {
+        let mut out = Vec::new();
+        for _ in 0..ms {
+            ecu.step(|f| out.push(f));
+        }
+        out
+    }
+
+    #[test]
+    fn sends_every_message_at_its_period_with_valid_e2e() {
+        let mut ecu = VehicleEcu::new(&scenario(""));
+        let frames = run_ms(&mut ecu, 1000);
+        let count = |id| frames.iter().filter(|f| f.id == id).count();
+        assert_eq!(count(WheelSpeeds::ID), 100);
+        assert_eq!(count(BrakePressure::ID), 100);
+        assert_eq!(count(LeadObject::ID), 20);
+        assert_eq!(count(DriverInput::ID), 10);
+        let mut rx = Receiver::<WheelSpeeds>::new(1);
+        for f in frames.iter().filter(|f| f.id == WheelSpeeds::ID) {
+            rx.receive(f.payload()).unwrap();
+        }
+    }
+
+    #[test]
+    fn brake_unit_applies_valid_commands_ignores_bad_ones_and_releases_after_hold() {
+        let mut ecu = VehicleEcu::new(&scenario("[drive]\nmode = \"cut\"\n"));
+        let mut tx = Sender::<BrakeCmd>::new();
+        let cmd = Frame::of(&tx.protect(BrakeCmd::new(true, 1.5).unwrap()), 0);
+        ecu.on_frame(&cmd);
+        run_ms(&mut ecu, 300);
+        assert!((ecu.truth().i_applied_a - 1.5).abs() < 1e-9);
+        assert!(ecu.truth().p_brake_pa > 1e6);
+        // Repeated and corrupted commands change nothing.
+        ecu.on_frame(&cmd);
+        let mut bad = Frame::of(&tx.protect(BrakeCmd::new(true, 0.0).unwrap()), 0);
+        bad.data[2] ^= 1;
+        ecu.on_frame(&bad);
+        let s = ecu.brake_unit_stats();
+        assert_eq!(
+            (s.rx.ok, s.rx.counter_repeated, s.rx.bad_checksum),
+            (1, 1, 1)
+        );
+        // 500 ms after the last valid command: released.
+        run_ms(&mut ecu, 199);
+        assert!(ecu.truth().i_applied_a > 1.0);
+        run_ms(&mut ecu, 3);
+        assert_eq!(ecu.truth().i_applied_a, 0.0);
+        assert_eq!(ecu.brake_unit_stats().timeouts, 1);
+    }
+
+    #[test]
+    fn sender_faults_stuck_counter_nan_dropout() {
+        let mut ecu = VehicleEcu::new(&scenario(
+            "[[faults]]\nkind = \"stuck_counter\"\nmessage = \"WHEEL_SPEEDS\"\nfrom_s = 0.05\n\
+             [[faults]]\nkind = \"nan\"\nmessage = \"LEAD_OBJECT\"\n\
+             [[faults]]\nkind = \"sensor_dropout\"\nmessage = \"BRAKE_PRESSURE\"\n",
+        ));
+        let frames = run_ms(&mut ecu, 200);
+        let mut rx = Receiver::<WheelSpeeds>::new(2);
+        let verdicts: Vec<_> = frames
+            .iter()
+            .filter(|f| f.id == WheelSpeeds::ID)
+            .map(|f| rx.receive(f.payload()).map(|_| ()).map_err(|e| e.kind()))
+            .collect();
+        assert!(verdicts[..5].iter().all(|v| v.is_ok()));
+        assert!(
+            verdicts[6..]
+                .iter()
+                .all(|v| *v == Err(RxKind::CounterRepeated))
+        );
+        let lead: Vec<_> = frames.iter().filter(|f| f.id == LeadObject::ID).collect();
+        assert!(!lead.is_empty());
+        for f in lead {
+            assert!(matches!(
+                LeadObject::decode(f.payload()),
+                Err(can_defs::Error::OutOfRange {
+                    signal: "LEAD_DISTANCE",
+                    ..
+                })
+            ));
+        }
+        assert!(!frames.iter().any(|f| f.id == BrakePressure::ID));
+    }
+}

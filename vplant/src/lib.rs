@@ -1,0 +1,33 @@
+//! vplant: the virtual vehicle felbrake is tested against.
+//!
+//! - [`vehicle`]: longitudinal dynamics with grade, rolling resistance, drag,
+//!   a held or cut engine force and static friction at rest;
+//! - [`actuator`]: solenoid current to brake pressure with the hysteresis of
+//!   the paper's Figure 13, a dead band, a dead time and a first-order lag;
+//! - [`sensors`]: wheel speeds with a low-speed cut-off, brake pressure and
+//!   the radar, quantised to the DBC and with seeded noise;
+//! - [`scenario`]: TOML scenario files, and the paper's conditions built in;
+//! - [`ecu`]: the car's side of the bus (sends the sensors at their periods,
+//!   applies BRAKE_CMD like a real brake unit), pure and clocked by the caller;
+//! - [`lockstep`]: the controller node and the car in one process, frames
+//!   passing as bytes, deterministic.
+//!
+//! The `vplant` binary runs the same [`ecu::VehicleEcu`] in real time on a
+//! SocketCAN interface.
+#![deny(missing_docs)]
+
+pub mod actuator;
+pub mod ecu;
+pub mod lockstep;
+pub mod metrics;
+pub mod rng;
+pub mod scenario;
+pub mod sensors;
+pub mod vehicle;
+pub mod wire;
+
+pub use ecu::{Truth, VehicleEcu};
+pub use lockstep::{
+    CycleRecord, EndReason, Lockstep, NoObserver, Observer, Summary, TruthRecorder,
+};
+pub use scenario::{Scenario, ScenarioError};

@@ -1,0 +1,202 @@
+//! `vplant`: the virtual vehicle on a SocketCAN interface, in real time.
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use can_defs::socket::{from_socketcan, to_socketcan};
+use can_defs::{BrakeCmd, Message as _};
+use clap::Parser;
+use serde::Serialize;
+use tokio::signal::unix::{SignalKind, signal};
+use vplant::ecu::BrakeUnitStats;
+use vplant::metrics::{MotionMetrics, MotionSummary};
+use vplant::{Scenario, Truth, VehicleEcu};
+
+/// The virtual vehicle of felbrake's tests, on a CAN interface.
+///
+/// Runs the scenario's car in real time: sends WHEEL_SPEEDS, BRAKE_PRESSURE,
+/// LEAD_OBJECT and DRIVER_INPUT at their DBC periods with E2E counters and
+/// checksums, and applies each valid BRAKE_CMD like a real brake unit
+/// (commands with a bad checksum or a stale counter are ignored and counted;
+/// the last one is held for `ecu.cmd_hold_ms`, then the brake releases).
+/// Ends when the car has been at rest for `end.after_stop_s` after it braked,
+/// at `end.max_s`, or on SIGINT/SIGTERM, and prints a summary.
+#[derive(Parser, Debug)]
+#[command(name = "vplant", version)]
+struct Args {
+    /// CAN interface, e.g. vcan0 (create one with `ip link add dev vcan0
+    /// type vcan && ip link set vcan0 up`).
+    #[arg(long)]
+    iface: String,
+    /// A built-in scenario (step1, step2, gen_20kph_0.2g, gen_30kph_0.15g,
+    /// mass_plus200, downgrade3) or a scenario TOML file.
+    #[arg(long, default_value = "step2")]
+    scenario: String,
+    /// Write the ground truth of every plant step as CSV.
+    #[arg(long)]
+    truth: Option<PathBuf>,
+    /// Write the summary as JSON.
+    #[arg(long)]
+    summary_json: Option<PathBuf>,
+    /// The gap felbrake aims for, m (default: the scenario's controller.stop_gap_m).
+    #[arg(long)]
+    target_gap_m: Option<f64>,
+}
+
+#[derive(Debug, Serialize)]
+struct PlantSummary {
+    scenario: String,
+    duration_s: f64,
+    stopped: bool,
+    final_speed_mps: f64,
+    final_gap_m: f64,
+    target_gap_m: f64,
+    stop_error_m: f64,
+    motion: MotionSummary,
+    brake_unit: BrakeUnitStats,
+    commands_rejected: u64,
+    frames_sent: u64,
+    send_errors: u64,
+    receive_errors: u64,
+}
+
+fn load_scenario(s: &str) -> Result<Scenario> {
+    if std::path::Path::new(s).exists() {
+        let text = std::fs::read_to_string(s).with_context(|| format!("reading {s}"))?;
+        return Scenario::from_toml(&text).with_context(|| format!("scenario {s}"));
+    }
+    Ok(Scenario::builtin(s)?)
+}
+
+#[tokio::main(flavor = "current_thread")]
+async fn main() -> Result<()> {
+    let args = Args::parse();
+    let sc = load_scenario(&args.scenario)?;
+    let sock = socketcan::tokio::CanSocket::open(&args.iface).with_context(|| {
+        format!(
+            "opening CAN interface {}: does it exist and is it up? (`ip link add dev {0} type vcan; ip link set {0} up`)",
+            args.iface
+        )
+    })?;
+    let mut ecu = VehicleEcu::new(&sc);
+    let mut metrics = MotionMetrics::new(ecu.step_ns());
+    let mut truth: Vec<Truth> = Vec::new();
+    let mut outbox = Vec::with_capacity(8);
+    let (mut sent, mut send_errors, mut receive_errors) = (0u64, 0u64, 0u64);
+    let mut braked = false;
+    let mut sigterm = signal(SignalKind::terminate())?;
+    let mut tick = tokio::time::interval(Duration::from_nanos(ecu.step_ns()));
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let start = Instant::now();
+    let max_ns = (sc.end.max_s * 1e9) as u64;
+    eprintln!("vplant: scenario {} on {}", sc.name, args.iface);
+    loop {
+        tokio::select! {
+            _ = tick.tick() => {
+                // Keep the plant on real time, catching up after a late tick.
+                let target = start.elapsed().as_nanos() as u64;
+                let mut steps = 0;
+                while ecu.t_ns() + ecu.step_ns() <= target && steps < 200 {
+                    ecu.step(|f| outbox.push(f));
+                    let t = ecu.truth();
+                    braked |= t.i_applied_a > 0.0;
+                    metrics.observe(&t, braked);
+                    if args.truth.is_some() {
+                        truth.push(t);
+                    }
+                    steps += 1;
+                }
+                for f in outbox.drain(..) {
+                    let Some(cf) = to_socketcan(&f) else { continue };
+                    match sock.write_frame(cf).await {
+                        Ok(()) => sent += 1,
+                        Err(e) => {
+                            send_errors += 1;
+                            if send_errors.is_power_of_two() {
+                                eprintln!("vplant: send failed ({send_errors} so far): {e}");
+                            }
+                        }
+                    }
+                }
+                let t_s = ecu.truth().t_s;
+                if ecu.t_ns() >= max_ns || (braked && metrics.at_rest_for(t_s, sc.end.after_stop_s)) {
+                    break;
+                }
+            }
+            r = sock.read_frame() => match r {
+                Ok(cf) => {
+                    if let Some(f) = from_socketcan(&cf, ecu.t_ns()).filter(|f| f.id == BrakeCmd::ID) {
+                        ecu.on_frame(&f);
+                    }
+                }
+                Err(e) => {
+                    receive_errors += 1;
+                    if receive_errors.is_power_of_two() {
+                        eprintln!("vplant: receive failed ({receive_errors} so far): {e}");
+                    }
+                    tokio::time::sleep(Duration::from_millis(5)).await;
+                }
+            },
+            _ = tokio::signal::ctrl_c() => break,
+            _ = sigterm.recv() => break,
+        }
+    }
+    let t = ecu.truth();
+    let target = args.target_gap_m.unwrap_or(sc.controller.stop_gap_m);
+    let bu = ecu.brake_unit_stats();
+    let s = PlantSummary {
+        scenario: sc.name.clone(),
+        duration_s: t.t_s,
+        stopped: t.v_mps == 0.0 && metrics.moved,
+        final_speed_mps: t.v_mps,
+        final_gap_m: t.gap_m,
+        target_gap_m: target,
+        stop_error_m: t.gap_m - target,
+        motion: metrics.summary(),
+        brake_unit: bu,
+        commands_rejected: bu.rx.rejected(),
+        frames_sent: sent,
+        send_errors,
+        receive_errors,
+    };
+    println!(
+        "vplant: {} after {:.2} s: {} at {:.3} m/s; gap {:.2} m for a target of {:.2} m (error {:+.2} m); \
+         closest {:.2} m; peak deceleration {:.2} m/s^2, peak jerk {:.2} m/s^3; \
+         commands accepted {}, rejected {} ({} bad checksum, {} repeated counter, {} jumped counter), {} timeouts; \
+         frames sent {}, send errors {}",
+        s.scenario,
+        s.duration_s,
+        if s.stopped { "stopped" } else { "moving" },
+        s.final_speed_mps,
+        s.final_gap_m,
+        s.target_gap_m,
+        s.stop_error_m,
+        s.motion.min_gap_m,
+        s.motion.peak_decel_mps2,
+        s.motion.peak_jerk_mps3,
+        bu.rx.ok,
+        s.commands_rejected,
+        bu.rx.bad_checksum,
+        bu.rx.counter_repeated,
+        bu.rx.counter_jumped,
+        bu.timeouts,
+        s.frames_sent,
+        s.send_errors
+    );
+    if let Some(p) = &args.summary_json {
+        std::fs::write(p, serde_json::to_string_pretty(&s)?)
+            .with_context(|| format!("writing {}", p.display()))?;
+    }
+    if let Some(p) = &args.truth {
+        let f = std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?;
+        let mut w = std::io::BufWriter::new(f);
+        writeln!(w, "{}", Truth::CSV_HEADER)?;
+        for t in &truth {
+            writeln!(w, "{}", t.csv_row())?;
+        }
+        w.flush()?;
+    }
+    Ok(())
+}
