@@ -146,6 +146,25 @@ impl Network {
         p
     }
 
+    /// The network of weights in the order of [`Network::params`].
+    pub fn from_params(p: &[f64; N_PARAMS]) -> Self {
+        let mut n = Self::zeros();
+        let mut i = 0;
+        for r in 0..HIDDEN {
+            for c in 0..2 {
+                n.w1[(r, c)] = p[i];
+                i += 1;
+            }
+        }
+        for r in 0..HIDDEN {
+            n.b1[r] = p[i];
+            n.w2[r] = p[i + HIDDEN];
+            i += 1;
+        }
+        n.b2 = p[N_PARAMS - 1];
+        n
+    }
+
     /// Euclidean distance between two networks' weights.
     pub fn distance(&self, other: &Self) -> f64 {
         self.params()
@@ -307,8 +326,8 @@ mod tests {
                 let mut minus = base;
                 plus[k] += h;
                 minus[k] -= h;
-                let yp = from_params(&plus).forward(x).y;
-                let ym = from_params(&minus).forward(x).y;
+                let yp = Network::from_params(&plus).forward(x).y;
+                let ym = Network::from_params(&minus).forward(x).y;
                 let numeric = (yp - ym) / (2.0 * h);
                 assert!(
                     (numeric - g[k]).abs() < 1e-7,
@@ -319,27 +338,6 @@ mod tests {
         }
     }
 
-    fn from_params(p: &[f64; N_PARAMS]) -> Network {
-        let mut n = Network::zeros();
-        let mut i = 0;
-        for r in 0..HIDDEN {
-            for c in 0..2 {
-                n.w1[(r, c)] = p[i];
-                i += 1;
-            }
-        }
-        for r in 0..HIDDEN {
-            n.b1[r] = p[i];
-            i += 1;
-        }
-        for r in 0..HIDDEN {
-            n.w2[r] = p[i];
-            i += 1;
-        }
-        n.b2 = p[i];
-        n
-    }
-
     #[test]
     fn a_gradient_step_moves_the_output_towards_the_error() {
         let mut net = Network::random(11);
@@ -348,6 +346,12 @@ mod tests {
         let g = net.gradient(&before);
         assert!(net.apply(&g, 0.01));
         assert!(net.forward(x).y > before.y);
+    }
+
+    #[test]
+    fn params_round_trip() {
+        let n = Network::random(9);
+        assert_eq!(Network::from_params(&n.params()), n);
     }
 
     #[test]

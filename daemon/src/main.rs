@@ -6,6 +6,7 @@ use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use controller::{G_MPS2, Pattern};
 
+mod daemon_cmd;
 mod sim;
 
 #[derive(Parser, Debug)]
@@ -24,6 +25,25 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    /// Run the daemon: the real-time control loop on the CAN interface.
+    ///
+    /// Reads WHEEL_SPEEDS, LEAD_OBJECT, BRAKE_PRESSURE and DRIVER_INPUT,
+    /// sends BRAKE_CMD and BRAKE_CTRL_STATUS every period, logs every cycle
+    /// to MCAP and keeps the learned weights on disk. Needs SCHED_FIFO and
+    /// mlock (root, CAP_SYS_NICE + CAP_IPC_LOCK, or the systemd unit) unless
+    /// allowed to run without. SIGTERM or Ctrl-C stop it after the cycle; a
+    /// summary of loop timing and counters is printed at exit.
+    Run(daemon_cmd::RunArgs),
+    /// Check a configuration file and print the effective configuration
+    /// (every key, defaults filled in).
+    CheckConfig {
+        /// The configuration file.
+        #[arg(default_value = "/etc/felbrake/felbrake.toml")]
+        config: std::path::PathBuf,
+        /// Only say whether it is valid.
+        #[arg(long, short)]
+        quiet: bool,
+    },
     /// Brake the virtual car to a stop in the lockstep simulation and print
     /// the result.
     ///
@@ -106,7 +126,10 @@ fn quiet_broken_pipe(r: Result<()>) -> Result<()> {
 
 fn main() -> Result<()> {
     let cli = Cli::parse();
+    daemon_cmd::init_tracing();
     quiet_broken_pipe(match cli.command {
+        Command::Run(args) => daemon_cmd::run_daemon(&args),
+        Command::CheckConfig { config, quiet } => daemon_cmd::check_config(&config, quiet),
         Command::Sim(args) => sim::run(&args),
         Command::Pattern {
             v_kph,

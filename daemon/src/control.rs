@@ -1,0 +1,313 @@
+//! The control loop: one cycle per period on absolute deadlines. Each cycle
+//! drains the bus without blocking, runs the controller node, sends
+//! BRAKE_CMD and BRAKE_CTRL_STATUS, and hands a record of everything to the
+//! logger through a preallocated ring; nothing here allocates, blocks on
+//! anything but the non-blocking socket, or takes a lock.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+
+use can_defs::{CtrlState, FaultCode};
+use controller::network::N_PARAMS;
+use controller::{ControlNode, RxCounters, Verdict};
+
+use crate::bus::{CanBus, RX_IDS, Recv};
+use crate::clock::Clock;
+use crate::record::{CycleLog, Event, Record, WeightsReason};
+use crate::stats::{Histogram, Percentiles};
+
+/// The control thread's end of the logger queue: pushes never wait; when
+/// the queue is full the record is dropped and counted.
+#[derive(Debug)]
+pub struct LogSink {
+    tx: Option<rtrb::Producer<Record>>,
+    dropped: Arc<AtomicU64>,
+    lossless: bool,
+}
+
+impl LogSink {
+    /// A sink into `tx` (None: logging off).
+    pub fn new(tx: Option<rtrb::Producer<Record>>) -> Self {
+        Self {
+            tx,
+            dropped: Arc::new(AtomicU64::new(0)),
+            lossless: false,
+        }
+    }
+
+    /// A sink that waits for the logger instead of dropping: for simulated
+    /// time, where the loop runs as fast as the CPU allows and no deadline
+    /// is at stake, so that the log is complete and deterministic.
+    pub fn lossless(tx: rtrb::Producer<Record>) -> Self {
+        Self {
+            lossless: true,
+            ..Self::new(Some(tx))
+        }
+    }
+
+    /// Queues a record, or counts it as dropped.
+    pub fn push(&mut self, r: Record) {
+        let Some(tx) = self.tx.as_mut() else { return };
+        let mut r = r;
+        loop {
+            match tx.push(r) {
+                Ok(()) => return,
+                Err(rtrb::PushError::Full(back)) if self.lossless && !tx.is_abandoned() => {
+                    r = back;
+                    std::thread::yield_now();
+                }
+                Err(_) => {
+                    self.dropped.fetch_add(1, Ordering::Relaxed);
+                    return;
+                }
+            }
+        }
+    }
+
+    /// Records dropped so far.
+    pub fn dropped(&self) -> u64 {
+        self.dropped.load(Ordering::Relaxed)
+    }
+
+    /// The shared drop counter.
+    pub fn dropped_counter(&self) -> Arc<AtomicU64> {
+        Arc::clone(&self.dropped)
+    }
+}
+
+/// Parameters of the loop.
+#[derive(Debug, Clone, Copy)]
+pub struct LoopOptions {
+    /// Control period, ns.
+    pub period_ns: u64,
+    /// Frames read per cycle at most.
+    pub max_frames_per_cycle: usize,
+    /// Log the weights when they moved this far.
+    pub weights_change: f64,
+    /// Stop after this many cycles (tests and benchmarks).
+    pub max_cycles: Option<u64>,
+}
+
+/// Flags shared with the other threads.
+#[derive(Debug, Clone, Default)]
+pub struct LoopShared {
+    /// Set by the signal handler: finish the cycle and stop.
+    pub stop: Arc<AtomicBool>,
+    /// Cycles completed, for the watchdog.
+    pub progress: Arc<AtomicU64>,
+}
+
+/// What the loop did.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct LoopReport {
+    /// Cycles run.
+    pub cycles: u64,
+    /// Cycles that ended past the next deadline.
+    pub overruns: u64,
+    /// Deadlines skipped after overruns.
+    pub missed_deadlines: u64,
+    /// Wake-up latency (actual wake minus deadline).
+    pub wake_latency: Percentiles,
+    /// Compute time per cycle (wake-up to frames sent).
+    pub compute: Percentiles,
+    /// Period between wake-ups.
+    pub period: Percentiles,
+    /// Log records dropped because the logger fell behind.
+    pub log_dropped: u64,
+    /// Frames that could not be sent.
+    pub send_failures: u64,
+    /// Receive counts per message.
+    pub rx: RxCounters,
+    /// CAN error frames received.
+    pub error_frames: u64,
+    /// State at the end.
+    pub final_state: CtrlState,
+    /// Why it stopped.
+    pub stopped_by_signal: bool,
+}
+
+fn rx_slot(id: u32) -> Option<usize> {
+    RX_IDS.iter().position(|&i| i == id)
+}
+
+/// Runs the loop until `shared.stop` is set or `max_cycles` have run.
+pub fn run_loop<B: CanBus, C: Clock>(
+    bus: &mut B,
+    clock: &mut C,
+    node: &mut ControlNode,
+    sink: &mut LogSink,
+    opts: &LoopOptions,
+    shared: &LoopShared,
+) -> LoopReport {
+    let period = opts.period_ns.max(1);
+    let mut latency = Histogram::new();
+    let mut compute = Histogram::new();
+    let mut period_h = Histogram::new();
+    let (mut overruns, mut missed_total, mut send_failures, mut error_frames) =
+        (0u64, 0u64, 0u64, 0u64);
+    let mut last_reject_ns = [0u64; RX_IDS.len()];
+    let mut rejects = [0u64; RX_IDS.len()];
+    let mut last_send_err_ns = 0u64;
+    let mut last_weights: [f64; N_PARAMS] = node.controller().network().params();
+    let mut last_state = node.controller().state();
+    let mut last_bus: Option<FaultCode> = None;
+    let mut last_wake: Option<u64> = None;
+    let mut deadline = clock.now_ns();
+    let mut index = 0u64;
+    let mut by_signal = false;
+
+    loop {
+        clock.sleep_until(deadline);
+        let wake = clock.now_ns();
+        let wall = clock.wall_ns();
+        let late = wake as i64 - deadline as i64;
+        latency.record(late);
+        if let Some(prev) = last_wake {
+            period_h.record((wake - prev) as i64);
+        }
+        bus.maintain(wake);
+
+        // Drain the bus.
+        let mut n_rx = 0u32;
+        for _ in 0..opts.max_frames_per_cycle {
+            match bus.recv(wake, wall) {
+                Recv::Frame(f) => {
+                    let v = node.on_frame(&f);
+                    sink.push(Record::Rx(f, v));
+                    n_rx += 1;
+                    if let (Verdict::Rejected(_), Some(k)) = (v, rx_slot(f.id)) {
+                        rejects[k] += 1;
+                        // One /log line per message and second at most; every
+                        // frame is in /can/rx with its verdict anyway.
+                        if last_reject_ns[k] == 0 || wake - last_reject_ns[k] >= 1_000_000_000 {
+                            last_reject_ns[k] = wake;
+                            sink.push(Record::Event(
+                                wake,
+                                Event::Rejected {
+                                    id: f.id,
+                                    verdict: v,
+                                    total: rejects[k],
+                                },
+                            ));
+                        }
+                    }
+                }
+                Recv::Error(_) => error_frames += 1,
+                Recv::Empty => break,
+            }
+        }
+        let io_fault = bus.fault();
+        if io_fault != last_bus {
+            sink.push(Record::Event(wake, Event::Bus { fault: io_fault }));
+            last_bus = io_fault;
+        }
+
+        let dt_s = last_wake.map_or(period as f64 * 1e-9, |p| (wake - p) as f64 * 1e-9);
+        let out = node.cycle(wake, dt_s, io_fault);
+        for f in [out.cmd, out.status] {
+            let ok = bus.send(&f);
+            if let Err(errno) = ok {
+                send_failures += 1;
+                if last_send_err_ns == 0 || wake - last_send_err_ns >= 1_000_000_000 {
+                    last_send_err_ns = wake;
+                    sink.push(Record::Event(wake, Event::SendFailed { id: f.id, errno }));
+                }
+            }
+            sink.push(Record::Tx(f, ok.is_ok()));
+        }
+        let o = &out.outputs;
+        if o.state != last_state {
+            sink.push(Record::Event(
+                wake,
+                Event::State {
+                    from: last_state,
+                    to: o.state,
+                    fault: o.fault,
+                },
+            ));
+            last_state = o.state;
+        }
+        if o.flags.nan_fallback {
+            sink.push(Record::Event(wake, Event::NonFinite));
+        }
+        let params = node.controller().network().params();
+        if distance(&params, &last_weights) > opts.weights_change {
+            sink.push(Record::Weights(
+                wake,
+                WeightsReason::Changed,
+                node.controller().updates(),
+                params,
+            ));
+            last_weights = params;
+        }
+
+        let end = clock.now_ns();
+        let compute_ns = end.saturating_sub(wake);
+        compute.record(compute_ns as i64);
+        let mut next = deadline + period;
+        let overrun = end > next;
+        let mut missed = 0u32;
+        if overrun {
+            overruns += 1;
+            sink.push(Record::Event(
+                wake,
+                Event::Overrun {
+                    late_ns: end - next,
+                },
+            ));
+            // Skip the deadlines already past rather than running a burst.
+            while next <= end {
+                next += period;
+                missed += 1;
+            }
+            missed_total += u64::from(missed);
+        }
+        sink.push(Record::Cycle(CycleLog {
+            index,
+            t_mono_ns: wake,
+            t_wall_ns: wall,
+            dt_s,
+            out,
+            learning_enabled: node.controller().config().learning,
+            wake_latency_ns: late,
+            compute_ns,
+            overrun,
+            missed_deadlines: missed,
+            rx_frames: n_rx,
+            log_dropped: sink.dropped(),
+        }));
+        index += 1;
+        last_wake = Some(wake);
+        shared.progress.store(index, Ordering::Release);
+        if shared.stop.load(Ordering::Acquire) {
+            by_signal = true;
+            break;
+        }
+        if opts.max_cycles.is_some_and(|m| index >= m) {
+            break;
+        }
+        deadline = next;
+    }
+    LoopReport {
+        cycles: index,
+        overruns,
+        missed_deadlines: missed_total,
+        wake_latency: latency.percentiles(),
+        compute: compute.percentiles(),
+        period: period_h.percentiles(),
+        log_dropped: sink.dropped(),
+        send_failures,
+        rx: node.counters(),
+        error_frames,
+        final_state: node.controller().state(),
+        stopped_by_signal: by_signal,
+    }
+}
+
+fn distance(a: &[f64; N_PARAMS], b: &[f64; N_PARAMS]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y) * (x - y))
+        .sum::<f64>()
+        .sqrt()
+}

@@ -1,0 +1,245 @@
+//! `felbrake run` and `felbrake check-config`: the daemon's command line,
+//! signals and diagnostics set-up around [`felbrake::run::run`].
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+
+use anyhow::{Context, Result, bail};
+use felbrake::config::Config;
+use felbrake::run::{BusChoice, RunOptions, RunReport, run};
+
+/// Arguments of `felbrake run`.
+#[derive(Debug, clap::Args)]
+pub struct RunArgs {
+    /// The configuration file (see systemd/felbrake.toml for every key).
+    #[arg(long, short, default_value = "/etc/felbrake/felbrake.toml")]
+    pub config: PathBuf,
+    /// Use this CAN interface instead of the configured one.
+    #[arg(long)]
+    pub interface: Option<String>,
+    /// Write the MCAP files here instead of the configured directory.
+    #[arg(long)]
+    pub log_dir: Option<PathBuf>,
+    /// Keep the weights in this file instead of the configured one.
+    #[arg(long)]
+    pub weights: Option<PathBuf>,
+    /// Run without SCHED_FIFO and locked memory where they are not permitted,
+    /// with one warning (as `loop.allow_non_realtime = true`).
+    #[arg(long)]
+    pub allow_non_realtime: bool,
+    /// Instead of SocketCAN, run against this scenario's virtual vehicle on
+    /// the in-process bus (a builtin name such as step2, or a TOML file),
+    /// on simulated time as fast as the CPU allows unless --realtime. The
+    /// controller settings come from the configuration file, not the
+    /// scenario.
+    #[arg(long, value_name = "SCENARIO")]
+    pub sim: Option<String>,
+    /// With --sim: run on the real monotonic clock, one cycle per period.
+    #[arg(long, requires = "sim")]
+    pub realtime: bool,
+    /// Stop after this many cycles (with --sim the default is the
+    /// scenario's length).
+    #[arg(long)]
+    pub max_cycles: Option<u64>,
+    /// Name the MCAP files PREFIX.mcap, PREFIX.1.mcap, ... instead of
+    /// felbrake-<UTC time>.
+    #[arg(long, value_name = "PREFIX")]
+    pub log_prefix: Option<String>,
+    /// Also write the run's report (loop timing, counters, log) as JSON here.
+    #[arg(long, value_name = "FILE")]
+    pub report_json: Option<PathBuf>,
+}
+
+/// Sets up tracing: to journald when started by systemd (JOURNAL_STREAM is
+/// set), to the terminal otherwise; RUST_LOG filters, default info.
+pub fn init_tracing() {
+    use tracing_subscriber::prelude::*;
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    if std::env::var_os("JOURNAL_STREAM").is_some()
+        && let Ok(j) = tracing_journald::layer()
+    {
+        tracing_subscriber::registry().with(filter).with(j).init();
+        return;
+    }
+    tracing_subscriber::registry()
+        .with(filter)
+        .with(
+            tracing_subscriber::fmt::layer()
+                .with_writer(std::io::stderr)
+                .with_target(false),
+        )
+        .init();
+}
+
+fn load(path: &Path) -> Result<(Config, String)> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let cfg = Config::from_toml(&text, path)?;
+    Ok((cfg, text))
+}
+
+/// `felbrake check-config FILE`: parse and validate, print the effective
+/// configuration.
+pub fn check_config(path: &Path, quiet: bool) -> Result<()> {
+    let (cfg, _) = load(path)?;
+    if !quiet {
+        print!(
+            "{}",
+            toml::to_string(&cfg).context("printing the configuration")?
+        );
+    }
+    eprintln!("{}: ok", path.display());
+    Ok(())
+}
+
+/// `felbrake run`.
+pub fn run_daemon(a: &RunArgs) -> Result<()> {
+    let (mut cfg, text) = load(&a.config)?;
+    if let Some(i) = &a.interface {
+        cfg.can.interface.clone_from(i);
+    }
+    if let Some(d) = &a.log_dir {
+        cfg.log.dir.clone_from(d);
+    }
+    if let Some(w) = &a.weights {
+        cfg.paths.weights.clone_from(w);
+    }
+    if a.allow_non_realtime {
+        cfg.control_loop.allow_non_realtime = true;
+    }
+    cfg.validate().map_err(|e| {
+        anyhow::anyhow!(
+            "{}",
+            e.iter()
+                .map(ToString::to_string)
+                .collect::<Vec<_>>()
+                .join("; ")
+        )
+    })?;
+    let mut max_cycles = a.max_cycles;
+    let bus = match &a.sim {
+        None => BusChoice::Socket,
+        Some(name) => {
+            let sc = crate::sim::load_scenario(name)?;
+            if max_cycles.is_none() {
+                max_cycles = Some((sc.end.max_s * 1e9 / cfg.period_ns() as f64).ceil() as u64);
+            }
+            BusChoice::Sim {
+                scenario: Box::new(sc),
+                realtime: a.realtime,
+            }
+        }
+    };
+    if max_cycles == Some(0) {
+        bail!("--max-cycles must be at least 1");
+    }
+
+    // SIGTERM (systemd stop) and SIGINT end the loop after its cycle.
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+        signal_hook::flag::register(sig, Arc::clone(&stop))
+            .context("installing the signal handlers")?;
+    }
+    let where_ = match &bus {
+        BusChoice::Socket => format!("CAN interface {}", cfg.can.interface),
+        BusChoice::Sim { scenario, realtime } => format!(
+            "the in-process bus with scenario {} ({})",
+            scenario.name,
+            if *realtime {
+                "real time"
+            } else {
+                "simulated time"
+            }
+        ),
+    };
+    tracing::info!(
+        "felbrake {} on {where_}, period {} ms, log {}",
+        env!("CARGO_PKG_VERSION"),
+        cfg.control_loop.period_ms,
+        if cfg.log.enabled {
+            cfg.log.dir.display().to_string()
+        } else {
+            "off".into()
+        }
+    );
+    let opts = RunOptions {
+        max_cycles,
+        log_prefix: a.log_prefix.clone(),
+    };
+    let report = run(&cfg, &text, bus, &opts, stop)?;
+    print_report(&report);
+    if let Some(p) = &a.report_json {
+        let json = serde_json::to_string_pretty(&report).context("report as JSON")?;
+        std::fs::write(p, json).with_context(|| format!("writing {}", p.display()))?;
+    }
+    Ok(())
+}
+
+fn print_report(r: &RunReport) {
+    let c = &r.control;
+    eprintln!(
+        "felbrake: {} cycles, final state {:?}{}",
+        c.cycles,
+        c.final_state,
+        if c.stopped_by_signal {
+            ", stopped by signal"
+        } else {
+            ""
+        }
+    );
+    eprintln!(
+        "  real time: SCHED_FIFO {}, memory locked {}",
+        if r.fifo { "yes" } else { "NO" },
+        if r.memory_locked { "yes" } else { "NO" }
+    );
+    eprintln!("  wake-up latency: {}", c.wake_latency);
+    eprintln!("  compute time:    {}", c.compute);
+    eprintln!("  period:          {}", c.period);
+    eprintln!(
+        "  overruns {} (deadlines skipped {}), send failures {}, CAN error frames {}",
+        c.overruns, c.missed_deadlines, c.send_failures, c.error_frames
+    );
+    for (name, s) in [
+        ("WHEEL_SPEEDS", &c.rx.wheel_speeds),
+        ("LEAD_OBJECT", &c.rx.lead_object),
+        ("BRAKE_PRESSURE", &c.rx.brake_pressure),
+        ("DRIVER_INPUT", &c.rx.driver_input),
+    ] {
+        eprintln!(
+            "  rx {name:<15} ok {} lost {} | rejected: length {} checksum {} counter repeated {} jumped {} range {}",
+            s.ok,
+            s.lost,
+            s.wrong_length,
+            s.bad_checksum,
+            s.counter_repeated,
+            s.counter_jumped,
+            s.out_of_range
+        );
+    }
+    match &r.log {
+        Some(l) => eprintln!(
+            "  log: {} messages, {} bytes, {} dropped by the loop, {} lost to write errors, files: {}",
+            l.messages,
+            l.bytes,
+            c.log_dropped,
+            l.lost,
+            l.files
+                .iter()
+                .map(|f| f.display().to_string())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+        None => eprintln!("  log: off"),
+    }
+    eprintln!(
+        "  weights: {}; {}",
+        r.weights_source,
+        if r.weights_saved {
+            "saved"
+        } else {
+            "NOT saved"
+        }
+    );
+}

@@ -1,0 +1,26 @@
+//! felbrake, the daemon: the real-time control loop on SocketCAN (or the
+//! in-process bus of the lockstep simulation), every cycle logged to MCAP,
+//! the learned weights kept on disk, run as a systemd service.
+//!
+//! - [`config`]: the TOML configuration, validated with errors naming the key;
+//! - [`rt`]: mlockall, SCHED_FIFO, CPU pinning, a pre-faulted stack;
+//! - [`clock`]: CLOCK_MONOTONIC with absolute `clock_nanosleep`, or simulated time;
+//! - [`bus`]: the SocketCAN raw socket and the in-process bus;
+//! - [`control`]: the loop itself;
+//! - [`record`] and [`logger`]: what is logged and the MCAP writer thread;
+//! - [`logread`]: reading the logs back, tolerant of a file cut short;
+//! - [`weights`]: atomic save and tolerant load of the weights;
+//! - [`run`]: all of it together, as `felbrake run` does it.
+#![deny(missing_docs)]
+
+pub mod bus;
+pub mod clock;
+pub mod config;
+pub mod control;
+pub mod logger;
+pub mod logread;
+pub mod record;
+pub mod rt;
+pub mod run;
+pub mod stats;
+pub mod weights;

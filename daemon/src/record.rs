@@ -1,0 +1,439 @@
+//! What the control thread hands to the logger, and how it is written.
+//!
+//! The control thread pushes fixed-size [`Record`]s (no heap) into a
+//! preallocated ring; the logger thread turns them into the JSON messages of
+//! the MCAP channels, each with a JSON Schema so that Foxglove and the Python
+//! mcap reader read them without extra code.
+
+use can_defs::{CtrlState, FaultCode, Frame};
+use controller::network::N_PARAMS;
+use controller::{CycleOutput, Network, Verdict};
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+
+/// The MCAP topics.
+pub mod topic {
+    /// One record per control cycle.
+    pub const CYCLE: &str = "/control/cycle";
+    /// Every received frame.
+    pub const CAN_RX: &str = "/can/rx";
+    /// Every sent frame.
+    pub const CAN_TX: &str = "/can/tx";
+    /// The network weights at start, on material change and at shutdown.
+    pub const WEIGHTS: &str = "/controller/weights";
+    /// Warnings and errors.
+    pub const LOG: &str = "/log";
+}
+
+/// One control cycle, as the control thread records it.
+#[derive(Debug, Clone, Copy)]
+pub struct CycleLog {
+    /// Cycle number, from 0.
+    pub index: u64,
+    /// CLOCK_MONOTONIC at the cycle's wake-up, ns.
+    pub t_mono_ns: u64,
+    /// CLOCK_REALTIME at the cycle's wake-up, ns since the epoch.
+    pub t_wall_ns: u64,
+    /// Time since the previous cycle, s, as given to the controller.
+    pub dt_s: f64,
+    /// The controller node's result.
+    pub out: CycleOutput,
+    /// Learning switched on.
+    pub learning_enabled: bool,
+    /// Actual wake-up minus deadline, ns.
+    pub wake_latency_ns: i64,
+    /// From wake-up to the frames sent, ns.
+    pub compute_ns: u64,
+    /// The cycle ended past the next deadline.
+    pub overrun: bool,
+    /// Deadlines skipped because the loop was late by more than a period.
+    pub missed_deadlines: u32,
+    /// Frames read this cycle.
+    pub rx_frames: u32,
+    /// Records dropped so far because the logger fell behind.
+    pub log_dropped: u64,
+}
+
+/// Why the weights were logged.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum WeightsReason {
+    /// At start, as loaded or initialised.
+    Start,
+    /// They moved materially since last logged.
+    Changed,
+    /// At shutdown, as saved.
+    Shutdown,
+}
+
+/// Things worth a line in `/log`, recorded without formatting.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Event {
+    /// The supervisor changed state.
+    State {
+        /// Before.
+        from: CtrlState,
+        /// After.
+        to: CtrlState,
+        /// The fault, when `to` is Fault.
+        fault: FaultCode,
+    },
+    /// A received frame was rejected (at most one per ID and second).
+    Rejected {
+        /// CAN ID.
+        id: u32,
+        /// Why.
+        verdict: Verdict,
+        /// Rejections of this ID so far.
+        total: u64,
+    },
+    /// The bus reported a problem, or recovered.
+    Bus {
+        /// The fault (None: recovered).
+        fault: Option<FaultCode>,
+    },
+    /// Sending a frame failed.
+    SendFailed {
+        /// CAN ID.
+        id: u32,
+        /// errno.
+        errno: i32,
+    },
+    /// The cycle ended past the next deadline.
+    Overrun {
+        /// How late, ns.
+        late_ns: u64,
+    },
+    /// The controller flagged a non-finite computation.
+    NonFinite,
+}
+
+/// What the control thread queues for the logger.
+#[derive(Debug, Clone, Copy)]
+pub enum Record {
+    /// A control cycle.
+    Cycle(CycleLog),
+    /// A received frame and its verdict.
+    Rx(Frame, Verdict),
+    /// A sent frame, and whether the send succeeded.
+    Tx(Frame, bool),
+    /// The weights.
+    Weights(u64, WeightsReason, u64, [f64; N_PARAMS]),
+    /// An event at a monotonic time, ns.
+    Event(u64, Event),
+}
+
+/// Names of a frame verdict, as logged.
+pub fn verdict_name(v: Verdict) -> &'static str {
+    use can_defs::e2e::RxKind;
+    match v {
+        Verdict::Accepted => "accepted",
+        Verdict::Ignored => "ignored",
+        Verdict::Rejected(RxKind::Ok) => "accepted",
+        Verdict::Rejected(RxKind::WrongLength) => "wrong_length",
+        Verdict::Rejected(RxKind::BadChecksum) => "bad_checksum",
+        Verdict::Rejected(RxKind::CounterRepeated) => "counter_repeated",
+        Verdict::Rejected(RxKind::CounterJumped) => "counter_jumped",
+        Verdict::Rejected(RxKind::OutOfRange) => "out_of_range",
+    }
+}
+
+/// Flags of the controller's output, as logged.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct FlagsJson {
+    /// The command was clamped to [0, i_max].
+    pub saturated: bool,
+    /// The command was slew-rate limited.
+    pub slew_limited: bool,
+    /// The network output was not finite: feedback only.
+    pub nan_fallback: bool,
+    /// A_max was raised to make the stop feasible.
+    pub a_max_raised: bool,
+    /// A learning update was refused (not finite).
+    pub update_refused: bool,
+    /// An input was present but unusable.
+    pub input_rejected: bool,
+}
+
+/// `/control/cycle`: one message per control cycle.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct CycleJson {
+    /// Cycle number, from 0.
+    pub cycle: u64,
+    /// CLOCK_MONOTONIC at wake-up, ns.
+    pub t_mono_ns: u64,
+    /// Wall-clock time at wake-up, ns since the Unix epoch.
+    pub t_wall_ns: u64,
+    /// Time since the previous cycle given to the controller, s.
+    pub dt_s: f64,
+    /// The four wheel speeds (FL, FR, RL, RR), m/s; null when stale.
+    pub wheel_speeds_mps: Option<[f64; 4]>,
+    /// Vehicle speed V_v (mean of the wheels), m/s; null when stale.
+    pub v_actual_mps: Option<f64>,
+    /// The radar tracks a lead object; null when stale.
+    pub lead_valid: Option<bool>,
+    /// Distance to the lead object, m.
+    pub lead_dist_m: Option<f64>,
+    /// Lead speed minus own speed, m/s.
+    pub lead_v_rel_mps: Option<f64>,
+    /// Measured brake pressure, Pa.
+    pub brake_pressure_pa: Option<f64>,
+    /// Arm switch.
+    pub driver_armed: Option<bool>,
+    /// Brake pedal.
+    pub driver_brake_pedal: Option<bool>,
+    /// Accelerator, %.
+    pub driver_accel_pct: Option<f64>,
+    /// WHEEL_SPEEDS fresh.
+    pub fresh_wheel_speeds: bool,
+    /// LEAD_OBJECT fresh.
+    pub fresh_lead_object: bool,
+    /// BRAKE_PRESSURE fresh.
+    pub fresh_brake_pressure: bool,
+    /// DRIVER_INPUT fresh.
+    pub fresh_driver_input: bool,
+    /// Age of the newest valid WHEEL_SPEEDS, ns (null: never received).
+    pub age_wheel_speeds_ns: Option<u64>,
+    /// Age of the newest valid LEAD_OBJECT, ns.
+    pub age_lead_object_ns: Option<u64>,
+    /// Age of the newest valid BRAKE_PRESSURE, ns.
+    pub age_brake_pressure_ns: Option<u64>,
+    /// Age of the newest valid DRIVER_INPUT, ns.
+    pub age_driver_input_ns: Option<u64>,
+    /// A fault of the bus itself this cycle.
+    #[schemars(with = "Option<String>")]
+    pub io_fault: Option<FaultCode>,
+    /// Desired velocity V_d, m/s.
+    pub v_desired_mps: f64,
+    /// Desired deceleration G_d, m/s^2.
+    pub a_desired_mps2: f64,
+    /// Desired distance travelled since braking began, m.
+    pub s_desired_m: f64,
+    /// Time into the pattern, s.
+    pub t_pattern_s: f64,
+    /// A_max of the pattern, m/s^2.
+    pub a_max_mps2: f64,
+    /// L_s of the pattern, m.
+    pub l_s_m: f64,
+    /// Feedforward current F(V_d, G_d; W), A.
+    pub i_ff_a: f64,
+    /// Feedback current K_p (V_v - V_d), A.
+    pub i_fb_a: f64,
+    /// Solenoid current command after the guard, A.
+    pub i_cmd_a: f64,
+    /// Braking requested.
+    pub brake_request: bool,
+    /// Supervisor state.
+    #[schemars(with = "String")]
+    pub state: CtrlState,
+    /// Active fault.
+    #[schemars(with = "String")]
+    pub fault: FaultCode,
+    /// Learning switched on.
+    pub learning_enabled: bool,
+    /// A learning update was applied this cycle.
+    pub learning_applied: bool,
+    /// Conditions of the output.
+    pub flags: FlagsJson,
+    /// Actual wake-up minus deadline, ns.
+    pub wake_latency_ns: i64,
+    /// Wake-up to frames sent, ns.
+    pub compute_ns: u64,
+    /// The cycle ended past the next deadline.
+    pub overrun: bool,
+    /// Deadlines skipped.
+    pub missed_deadlines: u32,
+    /// Frames read this cycle.
+    pub rx_frames: u32,
+    /// Log records dropped so far.
+    pub log_dropped: u64,
+}
+
+fn age(ns: u64) -> Option<u64> {
+    (ns != u64::MAX).then_some(ns)
+}
+
+impl CycleJson {
+    /// The JSON form of a cycle.
+    pub fn from_log(c: &CycleLog) -> Self {
+        let i = &c.out.inputs;
+        let o = &c.out.outputs;
+        let f = &c.out.fresh;
+        Self {
+            cycle: c.index,
+            t_mono_ns: c.t_mono_ns,
+            t_wall_ns: c.t_wall_ns,
+            dt_s: c.dt_s,
+            wheel_speeds_mps: i.wheel_speeds_mps,
+            v_actual_mps: o.v_meas_mps.is_finite().then_some(o.v_meas_mps),
+            lead_valid: i.lead.map(|l| l.valid),
+            lead_dist_m: i.lead.map(|l| l.dist_m),
+            lead_v_rel_mps: i.lead.map(|l| l.v_rel_mps),
+            brake_pressure_pa: i.brake_pressure_pa,
+            driver_armed: i.driver.map(|d| d.armed),
+            driver_brake_pedal: i.driver.map(|d| d.brake_pedal),
+            driver_accel_pct: i.driver.map(|d| d.accel_pedal_pct),
+            fresh_wheel_speeds: f.wheel_speeds,
+            fresh_lead_object: f.lead_object,
+            fresh_brake_pressure: f.brake_pressure,
+            fresh_driver_input: f.driver_input,
+            age_wheel_speeds_ns: age(f.wheel_speeds_age_ns),
+            age_lead_object_ns: age(f.lead_object_age_ns),
+            age_brake_pressure_ns: age(f.brake_pressure_age_ns),
+            age_driver_input_ns: age(f.driver_input_age_ns),
+            io_fault: i.io_fault,
+            v_desired_mps: o.v_des_mps,
+            a_desired_mps2: o.a_des_mps2,
+            s_desired_m: o.s_des_m,
+            t_pattern_s: o.t_pattern_s,
+            a_max_mps2: o.a_max_mps2,
+            l_s_m: o.l_s_m,
+            i_ff_a: o.i_ff_a,
+            i_fb_a: o.i_fb_a,
+            i_cmd_a: o.i_cmd_a,
+            brake_request: o.request,
+            state: o.state,
+            fault: o.fault,
+            learning_enabled: c.learning_enabled,
+            learning_applied: o.learning,
+            flags: FlagsJson {
+                saturated: o.flags.saturated,
+                slew_limited: o.flags.slew_limited,
+                nan_fallback: o.flags.nan_fallback,
+                a_max_raised: o.flags.a_max_raised,
+                update_refused: o.flags.update_refused,
+                input_rejected: o.flags.input_rejected,
+            },
+            wake_latency_ns: c.wake_latency_ns,
+            compute_ns: c.compute_ns,
+            overrun: c.overrun,
+            missed_deadlines: c.missed_deadlines,
+            rx_frames: c.rx_frames,
+            log_dropped: c.log_dropped,
+        }
+    }
+
+    /// The same cycle with the fields that depend on the machine and the
+    /// moment (wall time, latency, compute time, drops) zeroed: what a
+    /// replay must reproduce bit for bit.
+    pub fn deterministic(&self) -> Self {
+        Self {
+            t_wall_ns: 0,
+            wake_latency_ns: 0,
+            compute_ns: 0,
+            overrun: false,
+            missed_deadlines: 0,
+            log_dropped: 0,
+            ..self.clone()
+        }
+    }
+}
+
+/// `/can/rx` and `/can/tx`: one raw frame.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct FrameJson {
+    /// CLOCK_MONOTONIC when received or sent, ns.
+    pub t_mono_ns: u64,
+    /// CAN ID.
+    pub id: u32,
+    /// Data bytes.
+    pub data: Vec<u8>,
+    /// rx: accepted, ignored, wrong_length, bad_checksum, counter_repeated,
+    /// counter_jumped, out_of_range; tx: sent or failed.
+    pub status: String,
+}
+
+/// `/controller/weights`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct WeightsJson {
+    /// CLOCK_MONOTONIC, ns.
+    pub t_mono_ns: u64,
+    /// Why logged.
+    pub reason: WeightsReason,
+    /// Learning updates applied so far in this run.
+    pub updates: u64,
+    /// Input-to-hidden weights, one [w_v, w_g] row per hidden unit.
+    pub w1: Vec<[f64; 2]>,
+    /// Hidden biases.
+    pub b1: Vec<f64>,
+    /// Hidden-to-output weights.
+    pub w2: Vec<f64>,
+    /// Output bias.
+    pub b2: f64,
+}
+
+impl WeightsJson {
+    /// The JSON form of a weights record.
+    pub fn new(
+        t_mono_ns: u64,
+        reason: WeightsReason,
+        updates: u64,
+        params: &[f64; N_PARAMS],
+    ) -> Self {
+        let net = Network::from_params(params);
+        let f = net.to_file();
+        Self {
+            t_mono_ns,
+            reason,
+            updates,
+            w1: f.w1,
+            b1: f.b1,
+            w2: f.w2,
+            b2: f.b2,
+        }
+    }
+
+    /// The network these weights describe.
+    pub fn network(&self) -> Result<Network, controller::WeightsError> {
+        Network::from_file(&controller::WeightsFile {
+            format: controller::network::WEIGHTS_FORMAT.to_string(),
+            version: controller::network::WEIGHTS_VERSION,
+            hidden: controller::network::HIDDEN,
+            w1: self.w1.clone(),
+            b1: self.b1.clone(),
+            w2: self.w2.clone(),
+            b2: self.b2,
+        })
+    }
+}
+
+/// `/log`: Foxglove's `foxglove.Log` message.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct LogJson {
+    /// Wall-clock time.
+    pub timestamp: Timestamp,
+    /// 1 debug, 2 info, 3 warning, 4 error, 5 fatal.
+    pub level: u8,
+    /// The message.
+    pub message: String,
+    /// The process or thread that logged it.
+    pub name: String,
+    /// Source file, when known.
+    pub file: String,
+    /// Source line, when known.
+    pub line: u32,
+}
+
+/// A time as Foxglove writes it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+pub struct Timestamp {
+    /// Seconds since the epoch.
+    pub sec: u64,
+    /// Nanoseconds within the second.
+    pub nsec: u32,
+}
+
+impl Timestamp {
+    /// From ns since the epoch.
+    pub fn from_ns(ns: u64) -> Self {
+        Self {
+            sec: ns / 1_000_000_000,
+            nsec: (ns % 1_000_000_000) as u32,
+        }
+    }
+}
+
+/// The JSON Schema of a message type, as bytes for an MCAP schema record.
+pub fn schema_of<T: JsonSchema>() -> Vec<u8> {
+    serde_json::to_vec(&schemars::schema_for!(T)).unwrap_or_default()
+}

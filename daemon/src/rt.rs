@@ -1,0 +1,155 @@
+//! Real-time set-up: memory locking, SCHED_FIFO, CPU pinning and a
+//! pre-faulted stack, with errors that say which privilege is missing and
+//! how to grant it.
+
+use thread_priority::{
+    RealtimeThreadSchedulePolicy, ThreadPriority, ThreadPriorityValue, ThreadSchedulePolicy,
+    set_thread_priority_and_policy, thread_native_id,
+};
+
+/// How to grant the privileges, for the error messages.
+pub const HOW_TO_GRANT: &str = "run felbrake under the shipped systemd unit (systemd/felbrake.service: \
+    LimitRTPRIO=99, LimitMEMLOCK=infinity, AmbientCapabilities=CAP_SYS_NICE CAP_IPC_LOCK), or give the \
+    binary the capabilities (setcap cap_sys_nice,cap_ipc_lock+ep /usr/local/bin/felbrake), or raise the \
+    limits for its user (/etc/security/limits.conf: `felbrake - rtprio 99` and `felbrake - memlock unlimited`); \
+    to run without real time, set loop.allow_non_realtime = true";
+
+/// A real-time facility the process may not use.
+#[derive(Debug, thiserror::Error)]
+pub enum RtError {
+    /// mlockall failed.
+    #[error(
+        "cannot lock memory (mlockall: {0}): needs CAP_IPC_LOCK or an RLIMIT_MEMLOCK as large as the process; {HOW_TO_GRANT}"
+    )]
+    LockMemory(std::io::Error),
+    /// SCHED_FIFO could not be set.
+    #[error(
+        "cannot use SCHED_FIFO priority {priority} ({reason}): needs CAP_SYS_NICE or RLIMIT_RTPRIO >= {priority}; {HOW_TO_GRANT}"
+    )]
+    Fifo {
+        /// The priority asked for.
+        priority: u8,
+        /// What the system said.
+        reason: String,
+    },
+    /// The thread could not be pinned.
+    #[error("cannot pin the control thread to CPU {cpu}: {source}")]
+    Affinity {
+        /// The CPU.
+        cpu: usize,
+        /// What the system said.
+        source: std::io::Error,
+    },
+}
+
+/// Locks all current and future memory of the process.
+pub fn lock_memory() -> Result<(), RtError> {
+    // SAFETY: mlockall has no memory-safety preconditions.
+    let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(RtError::LockMemory(std::io::Error::last_os_error()))
+    }
+}
+
+/// Puts the calling thread under SCHED_FIFO at `priority`.
+pub fn set_fifo(priority: u8) -> Result<(), RtError> {
+    let value = ThreadPriorityValue::try_from(priority).map_err(|e| RtError::Fifo {
+        priority,
+        reason: e.to_string(),
+    })?;
+    set_thread_priority_and_policy(
+        thread_native_id(),
+        ThreadPriority::Crossplatform(value),
+        ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
+    )
+    .map_err(|e| RtError::Fifo {
+        priority,
+        reason: match e {
+            thread_priority::Error::OS(errno) => {
+                std::io::Error::from_raw_os_error(errno).to_string()
+            }
+            other => other.to_string(),
+        },
+    })
+}
+
+/// The calling thread's scheduling policy is SCHED_FIFO.
+pub fn is_fifo() -> bool {
+    // SAFETY: sched_getscheduler(0) queries the calling thread.
+    unsafe { libc::sched_getscheduler(0) == libc::SCHED_FIFO }
+}
+
+/// Pins the calling thread to one CPU.
+pub fn pin_to_cpu(cpu: usize) -> Result<(), RtError> {
+    // SAFETY: a zeroed cpu_set_t is a valid empty set; CPU_SET writes
+    // within it for cpu < CPU_SETSIZE, checked first.
+    unsafe {
+        if cpu >= libc::CPU_SETSIZE as usize {
+            return Err(RtError::Affinity {
+                cpu,
+                source: std::io::Error::from_raw_os_error(libc::EINVAL),
+            });
+        }
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        libc::CPU_SET(cpu, &mut set);
+        if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
+            return Err(RtError::Affinity {
+                cpu,
+                source: std::io::Error::last_os_error(),
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Touches `bytes` of stack so that the pages exist (and, after mlockall,
+/// stay resident) before the loop needs them.
+#[inline(never)]
+pub fn prefault_stack(bytes: usize) {
+    const CHUNK: usize = 16 * 1024;
+    fn touch(left: usize) {
+        let mut buf = [0u8; CHUNK];
+        // Volatile so that the compiler keeps the writes.
+        for i in (0..CHUNK).step_by(4096) {
+            // SAFETY: i < CHUNK, inside `buf`.
+            unsafe { std::ptr::write_volatile(buf.as_mut_ptr().add(i), 1) };
+        }
+        if left > CHUNK {
+            touch(left - CHUNK);
+        }
+        std::hint::black_box(&buf);
+    }
+    touch(bytes);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn error_messages_name_the_privilege_and_the_remedy() {
+        let e = RtError::Fifo {
+            priority: 80,
+            reason: "EPERM".into(),
+        }
+        .to_string();
+        assert!(
+            e.contains("CAP_SYS_NICE")
+                && e.contains("LimitRTPRIO")
+                && e.contains("allow_non_realtime"),
+            "{e}"
+        );
+        let e = RtError::LockMemory(std::io::Error::from_raw_os_error(libc::EPERM)).to_string();
+        assert!(
+            e.contains("CAP_IPC_LOCK") && e.contains("LimitMEMLOCK"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn prefaulting_returns() {
+        prefault_stack(256 * 1024);
+    }
+}

@@ -1,0 +1,467 @@
+//! `felbrake run`: configuration, weights, logger, real-time set-up, the
+//! control thread, systemd notification and watchdog, and an orderly
+//! shutdown (finish the cycle, command a safe state, finish the MCAP file,
+//! save the weights).
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use can_defs::CtrlState;
+use controller::{ControlNode, Controller};
+use vplant::Scenario;
+
+use crate::bus::{CanBus, SimBus, SocketBus};
+use crate::clock::{Clock, MonotonicClock, SimClock};
+use crate::config::Config;
+use crate::control::{LogSink, LoopOptions, LoopReport, LoopShared, run_loop};
+use crate::logger::{Logger, LoggerOptions, LoggerReport, TextLog, level};
+use crate::record::{Record, WeightsReason};
+use crate::rt;
+use crate::weights::{self, Loaded};
+
+/// The bus to run on.
+#[derive(Debug, Clone)]
+pub enum BusChoice {
+    /// The configured SocketCAN interface.
+    Socket,
+    /// The in-process bus with this scenario's virtual vehicle; `realtime`
+    /// runs it on the monotonic clock, otherwise on simulated time as fast
+    /// as the CPU allows.
+    Sim {
+        /// The scenario.
+        scenario: Box<Scenario>,
+        /// Real time or simulated time.
+        realtime: bool,
+    },
+}
+
+/// Options that are not in the configuration file.
+#[derive(Debug, Clone, Default)]
+pub struct RunOptions {
+    /// Stop after this many cycles.
+    pub max_cycles: Option<u64>,
+    /// Prefix of the MCAP file names (default: felbrake-<UTC time>).
+    pub log_prefix: Option<String>,
+}
+
+/// Why the daemon could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    /// Real time refused and not allowed to go without.
+    #[error(transparent)]
+    Realtime(#[from] rt::RtError),
+    /// The CAN interface could not be opened.
+    #[error(
+        "opening CAN interface {iface}: {source} (does it exist and is it up? `ip link show {iface}`)"
+    )]
+    Can {
+        /// The interface.
+        iface: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The log could not be started.
+    #[error("starting the MCAP log in {dir}: {source}")]
+    Log {
+        /// The directory.
+        dir: String,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The control thread could not be started or died.
+    #[error("control thread: {0}")]
+    Thread(String),
+}
+
+/// What a run did.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct RunReport {
+    /// The control loop.
+    pub control: LoopReport,
+    /// The logger (None when logging is off).
+    pub log: Option<LoggerReport>,
+    /// The control thread ran under SCHED_FIFO.
+    pub fifo: bool,
+    /// Memory was locked.
+    pub memory_locked: bool,
+    /// Where the weights came from.
+    pub weights_source: String,
+    /// The weights were saved at the end.
+    pub weights_saved: bool,
+}
+
+fn utc_stamp(wall_ns: u64) -> String {
+    // Days since the epoch to a civil date (H. Hinnant's algorithm).
+    let secs = wall_ns / 1_000_000_000;
+    let (days, rem) = ((secs / 86_400) as i64, secs % 86_400);
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z - era * 146_097;
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = yoe + era * 400 + i64::from(m <= 2);
+    format!(
+        "{y:04}{m:02}{d:02}T{:02}{:02}{:02}Z",
+        rem / 3600,
+        rem / 60 % 60,
+        rem % 60
+    )
+}
+
+/// Runs the daemon until `stop` is set (or `max_cycles`).
+pub fn run(
+    cfg: &Config,
+    config_text: &str,
+    bus: BusChoice,
+    opts: &RunOptions,
+    stop: Arc<AtomicBool>,
+) -> Result<RunReport, RunError> {
+    let mono = MonotonicClock;
+    let loaded = weights::load(&cfg.paths.weights, cfg.controller.network.seed);
+    let weights_source = match &loaded {
+        Loaded::FromFile(_) => format!("loaded from {}", cfg.paths.weights.display()),
+        Loaded::Fresh(_) => format!(
+            "fresh from seed {} (no {})",
+            cfg.controller.network.seed,
+            cfg.paths.weights.display()
+        ),
+        Loaded::Replaced(_, why) => {
+            tracing::error!("weights file unusable, replaced by a fresh initialisation: {why}");
+            format!(
+                "fresh from seed {}: the file was unusable: {why}",
+                cfg.controller.network.seed
+            )
+        }
+    };
+    let node = ControlNode::new(
+        Controller::with_network(cfg.controller, loaded.network()),
+        cfg.can_rx,
+    );
+
+    // The log, before anything that could need reporting.
+    let (sim_time, wall_minus_mono) = match &bus {
+        BusChoice::Sim {
+            realtime: false, ..
+        } => {
+            let c = SimClock::new();
+            (true, i128::from(c.wall_ns()) - i128::from(c.now_ns()))
+        }
+        _ => (
+            false,
+            i128::from(mono.wall_ns()) - i128::from(mono.now_ns()),
+        ),
+    };
+    let (sink, logger, text) = if cfg.log.enabled {
+        let (tx, rx) = rtrb::RingBuffer::new(cfg.log.queue_capacity);
+        let wall_start = if sim_time {
+            SimClock::new().wall_ns()
+        } else {
+            mono.wall_ns()
+        };
+        let mut meta = BTreeMap::new();
+        meta.insert("toml".to_string(), config_text.to_string());
+        meta.insert(
+            "effective".to_string(),
+            serde_json::to_string(cfg).unwrap_or_default(),
+        );
+        meta.insert(
+            "felbrake_version".to_string(),
+            env!("CARGO_PKG_VERSION").to_string(),
+        );
+        meta.insert("weights_source".to_string(), weights_source.clone());
+        meta.insert("period_ns".to_string(), cfg.period_ns().to_string());
+        let bus_name = match &bus {
+            BusChoice::Socket => format!("socketcan:{}", cfg.can.interface),
+            BusChoice::Sim { scenario, realtime } => {
+                meta.insert(
+                    "scenario".to_string(),
+                    toml::to_string(scenario.as_ref()).unwrap_or_default(),
+                );
+                format!(
+                    "sim:{}{}",
+                    scenario.name,
+                    if *realtime { ":realtime" } else { "" }
+                )
+            }
+        };
+        meta.insert("bus".to_string(), bus_name);
+        let prefix = opts
+            .log_prefix
+            .clone()
+            .unwrap_or_else(|| format!("felbrake-{}", utc_stamp(wall_start)));
+        let lo = LoggerOptions {
+            dir: cfg.log.dir.clone(),
+            prefix,
+            max_file_bytes: cfg.log.max_file_mib.saturating_mul(1 << 20),
+            compression: cfg.log.compression,
+            flush_interval: Duration::from_millis(cfg.log.flush_interval_ms),
+            sync_interval: Duration::from_millis(cfg.log.sync_interval_ms),
+            metadata: vec![("felbrake.config".to_string(), meta)],
+            wall_minus_mono_ns: wall_minus_mono,
+        };
+        let (logger, text) = Logger::spawn(lo, rx).map_err(|source| RunError::Log {
+            dir: cfg.log.dir.display().to_string(),
+            source,
+        })?;
+        let sink = if sim_time {
+            LogSink::lossless(tx)
+        } else {
+            LogSink::new(Some(tx))
+        };
+        (sink, Some(logger), Some(text))
+    } else {
+        (LogSink::new(None), None, None)
+    };
+    let say = |lvl: u8, msg: &str| {
+        if let Some(t) = &text {
+            t.line(lvl, mono.wall_ns(), msg);
+        }
+    };
+    if let Loaded::Replaced(_, why) = &loaded {
+        say(
+            level::ERROR,
+            &format!("weights file unusable, replaced by a fresh initialisation: {why}"),
+        );
+    }
+
+    // Memory locking, for the whole process.
+    let mut memory_locked = false;
+    if cfg.control_loop.lock_memory {
+        match rt::lock_memory() {
+            Ok(()) => memory_locked = true,
+            Err(e) if cfg.control_loop.allow_non_realtime => {
+                tracing::warn!("{e}; running on without locked memory (loop.allow_non_realtime)");
+                say(
+                    level::WARNING,
+                    &format!("running without locked memory: {e}"),
+                );
+            }
+            Err(e) => {
+                finish_logger(logger);
+                return Err(e.into());
+            }
+        }
+    }
+
+    let result = match bus {
+        BusChoice::Socket => {
+            let b = SocketBus::open(
+                &cfg.can.interface,
+                Duration::from_millis(cfg.can.reopen_interval_ms),
+            )
+            .map_err(|source| RunError::Can {
+                iface: cfg.can.interface.clone(),
+                source,
+            });
+            match b {
+                Ok(b) => control_thread(cfg, opts, b, mono, node, sink, &stop, text.as_ref()),
+                Err(e) => Err(e),
+            }
+        }
+        BusChoice::Sim { scenario, realtime } => {
+            let b = SimBus::new(&scenario);
+            if realtime || !sim_time {
+                control_thread(cfg, opts, b, mono, node, sink, &stop, text.as_ref())
+            } else {
+                control_thread(
+                    cfg,
+                    opts,
+                    b,
+                    SimClock::new(),
+                    node,
+                    sink,
+                    &stop,
+                    text.as_ref(),
+                )
+            }
+        }
+    };
+    let (control, node, fifo) = match result {
+        Ok(r) => r,
+        Err(e) => {
+            say(level::ERROR, &e.to_string());
+            finish_logger(logger);
+            return Err(e);
+        }
+    };
+
+    if let Some(note) = shutdown_note(control.final_state) {
+        tracing::warn!("{note}");
+        say(level::WARNING, &note);
+    }
+    let weights_saved = match weights::save(&cfg.paths.weights, node.controller().network()) {
+        Ok(()) => true,
+        Err(e) => {
+            tracing::error!("saving the weights to {}: {e}", cfg.paths.weights.display());
+            say(
+                level::ERROR,
+                &format!("saving the weights to {}: {e}", cfg.paths.weights.display()),
+            );
+            false
+        }
+    };
+    say(
+        level::INFO,
+        &format!(
+            "stopped after {} cycles; wake-up latency {}; overruns {}",
+            control.cycles, control.wake_latency, control.overruns
+        ),
+    );
+    drop(text);
+    Ok(RunReport {
+        control,
+        log: logger.map(Logger::finish),
+        fifo,
+        memory_locked,
+        weights_source,
+        weights_saved,
+    })
+}
+
+fn finish_logger(logger: Option<Logger>) {
+    if let Some(l) = logger {
+        let _ = l.finish();
+    }
+}
+
+/// Runs the loop in its own thread under SCHED_FIFO, tells systemd when it
+/// runs, and feeds the watchdog while it makes progress.
+#[allow(clippy::too_many_arguments)]
+fn control_thread<B, C>(
+    cfg: &Config,
+    opts: &RunOptions,
+    mut bus: B,
+    mut clock: C,
+    mut node: ControlNode,
+    mut sink: LogSink,
+    stop: &Arc<AtomicBool>,
+    text: Option<&TextLog>,
+) -> Result<(LoopReport, ControlNode, bool), RunError>
+where
+    B: CanBus + Send + 'static,
+    C: Clock + Send + 'static,
+{
+    let shared = LoopShared {
+        stop: Arc::clone(stop),
+        progress: Arc::default(),
+    };
+    let lo = LoopOptions {
+        period_ns: cfg.period_ns(),
+        max_frames_per_cycle: cfg.control_loop.max_frames_per_cycle,
+        weights_change: cfg.log.weights_change,
+        max_cycles: opts.max_cycles,
+    };
+    let (priority, cpu, allow) = (
+        cfg.control_loop.priority,
+        cfg.control_loop.cpu,
+        cfg.control_loop.allow_non_realtime,
+    );
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<bool, String>>();
+    let sh = shared.clone();
+    let handle = std::thread::Builder::new()
+        .name("felbrake-ctl".into())
+        .stack_size(1 << 20)
+        .spawn(move || {
+            let fifo = match rt::set_fifo(priority) {
+                Ok(()) => true,
+                Err(e) if allow => {
+                    tracing::warn!("{e}; running on without real time (loop.allow_non_realtime)");
+                    false
+                }
+                Err(e) => {
+                    let _ = ready_tx.send(Err(e.to_string()));
+                    return None;
+                }
+            };
+            if let Some(c) = cpu
+                && let Err(e) = rt::pin_to_cpu(c)
+            {
+                tracing::warn!("{e}");
+            }
+            rt::prefault_stack(256 * 1024);
+            let _ = ready_tx.send(Ok(fifo));
+            let t = clock.now_ns();
+            let net = node.controller().network().params();
+            sink.push(Record::Weights(
+                t,
+                WeightsReason::Start,
+                node.controller().updates(),
+                net,
+            ));
+            let report = run_loop(&mut bus, &mut clock, &mut node, &mut sink, &lo, &sh);
+            let t = clock.now_ns();
+            let net = node.controller().network().params();
+            sink.push(Record::Weights(
+                t,
+                WeightsReason::Shutdown,
+                node.controller().updates(),
+                net,
+            ));
+            Some((report, node, fifo))
+        })
+        .map_err(|e| RunError::Thread(e.to_string()))?;
+    let fifo = match ready_rx.recv() {
+        Ok(Ok(f)) => f,
+        Ok(Err(e)) => {
+            let _ = handle.join();
+            return Err(RunError::Thread(e));
+        }
+        Err(_) => {
+            let _ = handle.join();
+            return Err(RunError::Thread(
+                "the control thread ended before it started".into(),
+            ));
+        }
+    };
+    if !fifo && let Some(t) = text {
+        t.line(
+            level::WARNING,
+            MonotonicClock.wall_ns(),
+            "running without SCHED_FIFO (loop.allow_non_realtime)",
+        );
+    }
+
+    // READY=1 once the loop runs; WATCHDOG=1 while it makes progress.
+    let watchdog = sd_notify::watchdog_enabled();
+    let mut ready_sent = false;
+    let mut last_progress = 0;
+    let mut last_pet = Instant::now();
+    while !handle.is_finished() {
+        std::thread::sleep(Duration::from_millis(20));
+        let p = shared.progress.load(Ordering::Acquire);
+        if !ready_sent && p > 0 {
+            let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
+            ready_sent = true;
+        }
+        if let Some(wd) = watchdog
+            && last_pet.elapsed() >= wd / 2
+        {
+            if p > last_progress {
+                let _ = sd_notify::notify(&[sd_notify::NotifyState::Watchdog]);
+            }
+            last_progress = p;
+            last_pet = Instant::now();
+        }
+    }
+    let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
+    match handle.join() {
+        Ok(Some(r)) => Ok(r),
+        Ok(None) => Err(RunError::Thread("real-time set-up failed".into())),
+        Err(_) => Err(RunError::Thread("the control thread panicked".into())),
+    }
+}
+
+/// The state felbrake leaves the car in at shutdown. The last cycle has
+/// already sent its command: released when the controller was not braking;
+/// otherwise the last brake command, which the brake unit holds for its own
+/// hold time rather than being released outright by felbrake.
+pub fn shutdown_note(state: CtrlState) -> Option<String> {
+    (!matches!(state, CtrlState::Standby | CtrlState::Armed)).then(|| {
+        format!("stopped while {state:?}: the last brake command stays with the brake unit for its hold time")
+    })
+}

@@ -1,0 +1,110 @@
+//! The learned weights on disk: loaded at start (a corrupt or missing file
+//! is reported and replaced by a fresh initialisation, never a crash), saved
+//! atomically (temporary file, fsync, rename, fsync of the directory), so
+//! that the file is always the old or the new one.
+
+use std::io::Write;
+use std::path::Path;
+
+use controller::{Network, WeightsError};
+
+/// How the weights were obtained at start.
+#[derive(Debug)]
+pub enum Loaded {
+    /// Read from the file.
+    FromFile(Network),
+    /// No file yet: fresh weights from the seed.
+    Fresh(Network),
+    /// The file was unreadable or invalid: fresh weights, and why.
+    Replaced(Network, String),
+}
+
+impl Loaded {
+    /// The network, however obtained.
+    pub fn network(&self) -> Network {
+        match self {
+            Self::FromFile(n) | Self::Fresh(n) | Self::Replaced(n, _) => *n,
+        }
+    }
+}
+
+/// Loads the weights file, or initialises from `seed`.
+pub fn load(path: &Path, seed: u64) -> Loaded {
+    match std::fs::read(path) {
+        Ok(bytes) => {
+            let parsed = std::str::from_utf8(&bytes)
+                .map_err(|e| WeightsError::Parse(e.to_string()))
+                .and_then(Network::from_json);
+            match parsed {
+                Ok(n) => Loaded::FromFile(n),
+                Err(e) => {
+                    Loaded::Replaced(Network::random(seed), format!("{}: {e}", path.display()))
+                }
+            }
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Loaded::Fresh(Network::random(seed)),
+        Err(e) => Loaded::Replaced(Network::random(seed), format!("{}: {e}", path.display())),
+    }
+}
+
+/// Saves the weights atomically.
+pub fn save(path: &Path, net: &Network) -> std::io::Result<()> {
+    let dir = path
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir)?;
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let tmp = dir.join(format!(".{name}.tmp.{}", std::process::id()));
+    let result = (|| {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(net.to_json().as_bytes())?;
+        f.write_all(b"\n")?;
+        f.sync_all()?;
+        std::fs::rename(&tmp, path)?;
+        // The rename itself must survive a power loss.
+        std::fs::File::open(dir)?.sync_all()
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn save_load_round_trip_and_corrupt_files_are_replaced() {
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("sub/weights.json");
+        assert!(matches!(load(&p, 3), Loaded::Fresh(_)));
+        let n = Network::random(9);
+        save(&p, &n).unwrap();
+        match load(&p, 3) {
+            Loaded::FromFile(m) => assert_eq!(m, n),
+            other => panic!("{other:?}"),
+        }
+        std::fs::write(
+            &p,
+            b"{\"format\": \"felbrake-weights\", \"version\": 1, \"hid",
+        )
+        .unwrap();
+        match load(&p, 3) {
+            Loaded::Replaced(m, why) => {
+                assert_eq!(m, Network::random(3));
+                assert!(why.contains("weights.json"), "{why}");
+            }
+            other => panic!("{other:?}"),
+        }
+        std::fs::write(&p, [0xFFu8, 0xFE, 0x00]).unwrap();
+        assert!(matches!(load(&p, 3), Loaded::Replaced(..)));
+        // No temporary files left behind.
+        let left: Vec<_> = std::fs::read_dir(p.parent().unwrap()).unwrap().collect();
+        assert_eq!(left.len(), 1);
+    }
+}
