@@ -32,18 +32,24 @@ pub struct RunArgs {
     /// the in-process bus (a builtin name such as step2, or a TOML file),
     /// on simulated time as fast as the CPU allows unless --realtime. The
     /// controller settings come from the configuration file, not the
-    /// scenario.
+    /// scenario (unless --controller-from).
     #[arg(long, value_name = "SCENARIO")]
     pub sim: Option<String>,
     /// With --sim: run on the real monotonic clock, one cycle per period.
     #[arg(long, requires = "sim")]
     pub realtime: bool,
+    /// Take the controller and receive settings ([controller], [can_rx])
+    /// from this scenario instead of the configuration file: on a bench,
+    /// to drive vplant's car with exactly the settings of the lockstep run
+    /// of the same scenario.
+    #[arg(long, value_name = "SCENARIO")]
+    pub controller_from: Option<String>,
     /// Stop after this many cycles (with --sim the default is the
     /// scenario's length).
     #[arg(long)]
     pub max_cycles: Option<u64>,
-    /// Name the MCAP files PREFIX.mcap, PREFIX.1.mcap, ... instead of
-    /// felbrake-<UTC time>.
+    /// Name the MCAP files PREFIX-001.mcap, PREFIX-002.mcap, ... instead of
+    /// felbrake-<UTC time>-001.mcap, ...
     #[arg(long, value_name = "PREFIX")]
     pub log_prefix: Option<String>,
     /// Also write the run's report (loop timing, counters, log) as JSON here.
@@ -108,6 +114,11 @@ pub fn run_daemon(a: &RunArgs) -> Result<()> {
     }
     if a.allow_non_realtime {
         cfg.control_loop.allow_non_realtime = true;
+    }
+    if let Some(name) = &a.controller_from {
+        let sc = crate::sim::load_scenario(name)?;
+        cfg.controller = sc.controller;
+        cfg.can_rx = sc.node;
     }
     cfg.validate().map_err(|e| {
         anyhow::anyhow!(

@@ -29,6 +29,11 @@ pub struct SimArgs {
     /// Print the summary of each trial as JSON instead of text.
     #[arg(long)]
     pub json: bool,
+    /// The first control cycle at this time of the car's clock, ms (default:
+    /// one period, 100 ms). On a real bus the cycles fall at any phase of
+    /// the car's time; this reproduces the phase of a bus run.
+    #[arg(long, value_name = "MS")]
+    pub first_cycle_ms: Option<f64>,
 }
 
 /// A built-in scenario by name, or a scenario file by path.
@@ -121,7 +126,16 @@ pub fn run(a: &SimArgs) -> Result<()> {
     let mut out = std::io::stdout().lock();
     let trials = a.trials.max(1);
     for k in 1..=trials {
-        let mut sim = Lockstep::new(&sc, ctrl);
+        let mut sim = match a.first_cycle_ms {
+            Some(ms) if ms.is_finite() && ms >= 0.0 => Lockstep::with_timing(
+                &sc,
+                ctrl,
+                vplant::lockstep::CONTROL_PERIOD_NS,
+                (ms * 1e6) as u64,
+            ),
+            Some(ms) => anyhow::bail!("--first-cycle-ms must be a time of at least 0, got {ms}"),
+            None => Lockstep::new(&sc, ctrl),
+        };
         let summary = if k == trials && a.truth.is_some() {
             let mut rec = TruthRecorder::default();
             let s = sim.run(&mut rec);

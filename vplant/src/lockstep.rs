@@ -162,7 +162,21 @@ impl Lockstep {
     }
 
     /// As [`Lockstep::new`], with another control period.
-    pub fn with_period(sc: &Scenario, mut ctrl: Controller, period_ns: u64) -> Self {
+    pub fn with_period(sc: &Scenario, ctrl: Controller, period_ns: u64) -> Self {
+        Self::with_timing(sc, ctrl, period_ns, period_ns)
+    }
+
+    /// As [`Lockstep::with_period`], the first control cycle at
+    /// `first_cycle_ns` of the car's time (then one every period). On a real
+    /// bus the controller's cycles fall at any phase of the car's time; this
+    /// reproduces a given phase, to compare a bus run with the lockstep
+    /// run that matches it.
+    pub fn with_timing(
+        sc: &Scenario,
+        mut ctrl: Controller,
+        period_ns: u64,
+        first_cycle_ns: u64,
+    ) -> Self {
         ctrl.reset();
         let updates_at_start = ctrl.updates();
         Self {
@@ -172,7 +186,7 @@ impl Lockstep {
             to_plant: Wire::with_capacity(8),
             wire_faults: WireFaults::new(&sc.faults, Rng::new(sc.seed, 2)),
             period_ns: period_ns.max(1_000_000),
-            next_cycle_ns: period_ns.max(1_000_000),
+            next_cycle_ns: first_cycle_ns,
             last_cycle_ns: 0,
             cycles: 0,
             rx: Vec::with_capacity(64),

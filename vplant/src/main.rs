@@ -48,6 +48,9 @@ struct Args {
 #[derive(Debug, Serialize)]
 struct PlantSummary {
     scenario: String,
+    /// CLOCK_MONOTONIC at the scenario's time 0, ns: to line the car's time
+    /// up with felbrake's cycles on the same machine.
+    t0_monotonic_ns: u64,
     duration_s: f64,
     stopped: bool,
     final_speed_mps: f64,
@@ -70,6 +73,16 @@ fn load_scenario(s: &str) -> Result<Scenario> {
     Ok(Scenario::builtin(s)?)
 }
 
+fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes the timespec it is given, nothing else.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
 #[tokio::main(flavor = "current_thread")]
 async fn main() -> Result<()> {
     let args = Args::parse();
@@ -90,6 +103,7 @@ async fn main() -> Result<()> {
     let mut tick = tokio::time::interval(Duration::from_nanos(ecu.step_ns()));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let start = Instant::now();
+    let t0_monotonic_ns = monotonic_ns();
     let max_ns = (sc.end.max_s * 1e9) as u64;
     eprintln!("vplant: scenario {} on {}", sc.name, args.iface);
     loop {
@@ -148,6 +162,7 @@ async fn main() -> Result<()> {
     let bu = ecu.brake_unit_stats();
     let s = PlantSummary {
         scenario: sc.name.clone(),
+        t0_monotonic_ns,
         duration_s: t.t_s,
         stopped: t.v_mps == 0.0 && metrics.moved,
         final_speed_mps: t.v_mps,

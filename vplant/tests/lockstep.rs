@@ -103,3 +103,32 @@ fn wheel_speed_loss_mid_braking_faults_and_stops_on_the_fallback() {
     );
     assert!(s.min_gap_m > 0.0, "{s:?}");
 }
+
+#[derive(Default)]
+struct CycleTimes(Vec<u64>);
+impl Observer for CycleTimes {
+    fn on_cycle(&mut self, r: &CycleRecord<'_>) {
+        self.0.push(r.t_ns);
+    }
+}
+
+#[test]
+fn the_first_cycle_falls_where_asked_and_the_phase_moves_the_stop() {
+    let sc = Scenario::builtin("step2").unwrap();
+    let mut gaps = Vec::new();
+    for first_ms in [37u64, 80] {
+        let mut sim = Lockstep::with_timing(
+            &sc,
+            Controller::new(sc.controller),
+            100_000_000,
+            first_ms * 1_000_000,
+        );
+        let mut obs = CycleTimes::default();
+        let s = sim.run(&mut obs);
+        assert_eq!(obs.0[0], first_ms * 1_000_000);
+        assert!(obs.0.windows(2).all(|w| w[1] - w[0] == 100_000_000));
+        gaps.push(s.final_gap_m);
+    }
+    // Same scenario, another phase: another (slightly) different stop.
+    assert_ne!(gaps[0], gaps[1]);
+}

@@ -1,0 +1,129 @@
+#!/bin/sh
+# The vcan0 end-to-end cases: felbrake and vplant on a real SocketCAN bus.
+# Runs inside the test VM (busybox sh) or directly on a host with vcan.
+# Usage: scenarios.sh OUT DATA [CASE...]
+#   OUT   where each case's results go (OUT/CASE/)
+#   DATA  what tests/vcan/run prepared: felbrake.toml, step1.json, far_lead.toml
+# felbrake, vplant, candump, cansend and ip must be on PATH.
+set -u
+OUT=$1
+DATA=$2
+shift 2
+IFACE=${IFACE:-vcan0}
+CASES=${*:-step2_learned mass_plus200 wheel_speed_loss bad_checksum iface_bounce}
+
+say() { echo "[vcan] $*"; }
+
+vcan_up() {
+    ip link show "$IFACE" >/dev/null 2>&1 || ip link add dev "$IFACE" type vcan || return 1
+    ip link set "$IFACE" up
+}
+
+# start_felbrake DIR SCENARIO: felbrake on $IFACE with the scenario's
+# controller settings and the weights learned in the lockstep runs.
+start_felbrake() {
+    cp "$DATA/step1.json" "$1/weights.json"
+    felbrake run --config "$DATA/felbrake.toml" --interface "$IFACE" --controller-from "$2" \
+        --weights "$1/weights.json" --log-dir "$1/log" --log-prefix felbrake \
+        --report-json "$1/report.json" >"$1/felbrake.out" 2>"$1/felbrake.err" &
+    FB=$!
+    # READY: the loop runs once the first MCAP file exists and a second has passed.
+    i=0
+    while [ ! -e "$1/log/felbrake-001.mcap" ] && [ $i -lt 50 ]; do sleep 0.1; i=$((i + 1)); done
+    sleep 1
+}
+
+start_candump() {
+    (cd "$1" && exec candump -l -D "$IFACE") &
+    CD=$!
+    sleep 0.2
+}
+
+stop_all() {
+    d=$1
+    if kill -0 "$FB" 2>/dev/null; then echo yes >"$d/felbrake_alive_at_end"; else echo no >"$d/felbrake_alive_at_end"; fi
+    kill -TERM "$FB" 2>/dev/null
+    wait "$FB"
+    echo $? >"$d/felbrake.rc"
+    kill -INT "$CD" 2>/dev/null
+    wait "$CD" 2>/dev/null
+    for f in "$d"/candump-*.log; do [ -e "$f" ] && mv "$f" "$d/candump.log"; done
+}
+
+# plant DIR SCENARIO: vplant in the foreground until its scenario ends.
+plant() {
+    vplant --iface "$IFACE" --scenario "$2" --truth "$1/truth.csv" --summary-json "$1/plant.json" \
+        >"$1/vplant.out" 2>"$1/vplant.err"
+    echo $? >"$1/vplant.rc"
+}
+
+run_case() {
+    name=$1
+    d=/tmp/vcan-cases/$name
+    rm -rf "$d"
+    mkdir -p "$d/log"
+    vcan_up || { say "cannot create $IFACE"; return 1; }
+    say "case $name"
+    start_candump "$d"
+    case $name in
+    step2_learned)
+        start_felbrake "$d" step2
+        plant "$d" step2
+        ;;
+    mass_plus200)
+        start_felbrake "$d" mass_plus200
+        plant "$d" mass_plus200
+        ;;
+    wheel_speed_loss)
+        # vplant dies mid-braking: braking starts at 0.3 s of its scenario.
+        start_felbrake "$d" step2
+        vplant --iface "$IFACE" --scenario step2 >"$d/vplant.out" 2>"$d/vplant.err" &
+        VP=$!
+        sleep 3
+        kill -KILL "$VP"
+        wait "$VP" 2>/dev/null
+        date +%s >"$d/killed_at"
+        sleep 3
+        ;;
+    bad_checksum)
+        start_felbrake "$d" step2
+        plant "$d" step2 &
+        PL=$!
+        sleep 1
+        # WHEEL_SPEEDS and LEAD_OBJECT with a checksum byte that is wrong
+        # for their payload (check.py verifies that it is).
+        n=0
+        while [ $n -lt 10 ]; do
+            cansend "$IFACE" 1A0#55$((n % 10))1E803E803E803
+            cansend "$IFACE" 1B0#AA$((n % 10))1D00700000000
+            n=$((n + 1))
+            sleep 0.05
+        done
+        echo 10 >"$d/injected_per_id"
+        wait "$PL"
+        ;;
+    iface_bounce)
+        start_felbrake "$d" "$DATA/far_lead.toml"
+        plant "$d" "$DATA/far_lead.toml" &
+        PL=$!
+        sleep 1.5
+        ip link set "$IFACE" down
+        sleep 1
+        ip link set "$IFACE" up
+        wait "$PL"
+        ;;
+    *)
+        say "unknown case $name"
+        return 1
+        ;;
+    esac
+    sleep 0.5
+    stop_all "$d"
+    mkdir -p "$OUT/$name"
+    cp -r "$d/." "$OUT/$name/"
+    say "case $name done"
+}
+
+for c in $CASES; do
+    run_case "$c"
+done
