@@ -6,20 +6,24 @@
 //! - [`rt`]: mlockall, SCHED_FIFO, CPU pinning, a pre-faulted stack;
 //! - [`clock`]: CLOCK_MONOTONIC with absolute `clock_nanosleep`, or simulated time;
 //! - [`bus`]: the SocketCAN raw socket and the in-process bus;
+//! - [`candump`]: candump -l logs, to and from MCAP;
 //! - [`control`]: the loop itself;
 //! - [`record`] and [`logger`]: what is logged and the MCAP writer thread;
 //! - [`logread`]: reading the logs back, tolerant of a file cut short;
 //! - [`weights`]: atomic save and tolerant load of the weights;
+//! - [`replay`]: replaying logs through the same path, exactly or what-if;
 //! - [`run`]: all of it together, as `felbrake run` does it.
 #![deny(missing_docs)]
 
 pub mod bus;
+pub mod candump;
 pub mod clock;
 pub mod config;
 pub mod control;
 pub mod logger;
 pub mod logread;
 pub mod record;
+pub mod replay;
 pub mod rt;
 pub mod run;
 pub mod stats;

@@ -57,6 +57,8 @@ pub struct LoggerOptions {
     pub metadata: Vec<(String, BTreeMap<String, String>)>,
     /// Wall-clock minus monotonic time, ns, to stamp messages with wall time.
     pub wall_minus_mono_ns: i128,
+    /// One file named `<prefix>.mcap`, never rotated (replays, conversions).
+    pub single_file: bool,
 }
 
 /// What the logger did.
@@ -279,10 +281,13 @@ impl State {
 
     fn open_next(&mut self) {
         self.part += 1;
-        let path = self
-            .o
-            .dir
-            .join(format!("{}-{:03}.mcap", self.o.prefix, self.part));
+        let path = if self.o.single_file {
+            self.o.dir.join(format!("{}.mcap", self.o.prefix))
+        } else {
+            self.o
+                .dir
+                .join(format!("{}-{:03}.mcap", self.o.prefix, self.part))
+        };
         let result = std::fs::create_dir_all(&self.o.dir)
             .map_err(mcap::McapError::from)
             .and_then(|()| McapFile::create(&path, &self.o, self.part));
@@ -403,10 +408,11 @@ impl State {
                 self.failed(&e);
             }
         }
-        let too_big = self
-            .file
-            .as_ref()
-            .is_some_and(|f| f.size() >= self.o.max_file_bytes);
+        let too_big = !self.o.single_file
+            && self
+                .file
+                .as_ref()
+                .is_some_and(|f| f.size() >= self.o.max_file_bytes);
         if too_big {
             self.close();
             self.open_next();

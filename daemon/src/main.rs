@@ -7,6 +7,7 @@ use clap::{Parser, Subcommand};
 use controller::{G_MPS2, Pattern};
 
 mod daemon_cmd;
+mod replay_cmd;
 mod sim;
 
 #[derive(Parser, Debug)]
@@ -34,6 +35,21 @@ enum Command {
     /// allowed to run without. SIGTERM or Ctrl-C stop it after the cycle; a
     /// summary of loop timing and counters is printed at exit.
     Run(daemon_cmd::RunArgs),
+    /// Replay an MCAP log through the same decode, controller and encode
+    /// path, and check that it reproduces the log; or a what-if.
+    ///
+    /// As logged (no --config, --weights, --learning): every /control/cycle
+    /// record and BRAKE_CMD must come out byte for byte; the first
+    /// difference (cycle, field, both values) is reported and the exit code
+    /// is 1. With a what-if option the logged frames drive the changed
+    /// controller (open loop) and a side-by-side summary is printed;
+    /// --out writes the replayed run as MCAP. --to-bus plays the logged
+    /// frames onto a CAN interface instead. A log cut short (killed
+    /// mid-write) replays up to its last whole chunk.
+    Replay(replay_cmd::ReplayArgs),
+    /// Convert a candump -l log to MCAP, or the frames of an MCAP log to a
+    /// candump -l log (by the file extensions: .log, .mcap).
+    Convert(replay_cmd::ConvertArgs),
     /// Check a configuration file and print the effective configuration
     /// (every key, defaults filled in).
     CheckConfig {
@@ -129,6 +145,8 @@ fn main() -> Result<()> {
     daemon_cmd::init_tracing();
     quiet_broken_pipe(match cli.command {
         Command::Run(args) => daemon_cmd::run_daemon(&args),
+        Command::Replay(args) => replay_cmd::run(&args),
+        Command::Convert(args) => replay_cmd::convert(&args),
         Command::CheckConfig { config, quiet } => daemon_cmd::check_config(&config, quiet),
         Command::Sim(args) => sim::run(&args),
         Command::Pattern {

@@ -203,6 +203,7 @@ pub fn run(
             sync_interval: Duration::from_millis(cfg.log.sync_interval_ms),
             metadata: vec![("felbrake.config".to_string(), meta)],
             wall_minus_mono_ns: wall_minus_mono,
+            single_file: false,
         };
         let (logger, text) = Logger::spawn(lo, rx).map_err(|source| RunError::Log {
             dir: cfg.log.dir.display().to_string(),

@@ -220,6 +220,26 @@ def case_iface_bounce(name, d, data, t, report, cycles, frames):
     print(f"    interface down for {len(down)} cycles ({dt:.1f} s); resumed, stopped at a gap of {p['final_gap_m']:.2f} m")
 
 
+def check_replay_to_bus(name, d):
+    """Not a felbrake run: the frames played onto the bus are the logged
+    ones, in order, at their logged timing."""
+    check(open(os.path.join(d, "replay.rc")).read().strip() == "0", f"{name}: felbrake replay --to-bus exited 0")
+    with open(os.path.join(d, "source.mcap"), "rb") as f:
+        logged = [json.loads(m.data) for _s, ch, m in make_reader(f).iter_messages(log_time_order=False) if ch.topic == "/can/rx"]
+    played = read_candump(os.path.join(d, "candump.log"))
+    check(len(played) == len(logged), f"{name}: {len(logged)} frames logged, {len(played)} on the bus")
+    same = all(p[1] == l["id"] and p[2] == bytes(l["data"]) for p, l in zip(played, logged))
+    check(same, f"{name}: the frames on the bus are the logged ones, in order")
+    if not played or not logged:
+        return
+    # Timing: every frame's offset from the first as logged, within 5 ms.
+    t0p, t0l = played[0][0], logged[0]["t_mono_ns"] / 1e9
+    errs = sorted(abs((p[0] - t0p) - (l["t_mono_ns"] / 1e9 - t0l)) for p, l in zip(played, logged))
+    p50, p99 = errs[len(errs) // 2], errs[int(len(errs) * 0.99)]
+    check(p99 <= 0.005, f"{name}: timing error p99 {p99 * 1e3:.2f} ms within 5 ms")
+    print(f"  {name}: {len(played)} frames played in order; timing error p50 {p50 * 1e3:.2f} ms, p99 {p99 * 1e3:.2f} ms, max {errs[-1] * 1e3:.2f} ms")
+
+
 ASSERTIONS = {
     "step2_learned": case_step2_learned,
     "mass_plus200": case_mass_plus200,
@@ -231,13 +251,16 @@ ASSERTIONS = {
 
 def main():
     results, data = sys.argv[1], sys.argv[2]
-    cases = sys.argv[3:] or list(ASSERTIONS)
+    cases = sys.argv[3:] or list(ASSERTIONS) + ["replay_to_bus"]
     for name in cases:
         d = os.path.join(results, name)
         print(f"case {name}")
         if not check(os.path.isdir(d), f"{name}: results present"):
             continue
         try:
+            if name == "replay_to_bus":
+                check_replay_to_bus(name, d)
+                continue
             t = read_log(d)
             report, cycles, frames = common(name, d, t)
             ASSERTIONS[name](name, d, data, t, report, cycles, frames)

@@ -10,7 +10,7 @@ OUT=$1
 DATA=$2
 shift 2
 IFACE=${IFACE:-vcan0}
-CASES=${*:-step2_learned mass_plus200 wheel_speed_loss bad_checksum iface_bounce}
+CASES=${*:-step2_learned mass_plus200 wheel_speed_loss bad_checksum iface_bounce replay_to_bus}
 
 say() { echo "[vcan] $*"; }
 
@@ -111,6 +111,23 @@ run_case() {
         sleep 1
         ip link set "$IFACE" up
         wait "$PL"
+        ;;
+    replay_to_bus)
+        # felbrake replay --to-bus plays step2_learned's received frames
+        # onto the bus again; candump records them.
+        src=$OUT/step2_learned/log/felbrake-001.mcap
+        [ -e "$src" ] || { say "replay_to_bus needs the step2_learned case first"; return 1; }
+        cp "$src" "$d/source.mcap"
+        felbrake replay --to-bus "$IFACE" "$d/source.mcap" >"$d/replay.out" 2>"$d/replay.err"
+        echo $? >"$d/replay.rc"
+        sleep 0.3
+        kill -INT "$CD" 2>/dev/null
+        wait "$CD" 2>/dev/null
+        for f in "$d"/candump-*.log; do [ -e "$f" ] && mv "$f" "$d/candump.log"; done
+        mkdir -p "$OUT/$name"
+        cp -r "$d/." "$OUT/$name/"
+        say "case $name done"
+        return 0
         ;;
     *)
         say "unknown case $name"

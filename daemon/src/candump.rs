@@ -1,0 +1,272 @@
+//! candump `-l` logs (can-utils) and their conversion to and from MCAP, so
+//! that drives logged by can-utils replay through felbrake and felbrake's
+//! frames can be read by can-utils (canplayer, log2asc, ...).
+//!
+//! A candump log line is `(SECONDS.MICROS) IFACE ID#DATA`, the ID in hex
+//! (3 digits standard, 8 extended), DATA as hex pairs. Remote and CAN FD
+//! frames (`ID#R`, `ID##F...`) are not felbrake's and are skipped.
+
+use std::collections::BTreeMap;
+use std::io::{BufWriter, Write};
+use std::path::Path;
+
+use can_defs::{BrakeCmd, BrakeCtrlStatus, Frame, Message};
+
+use crate::logread::LogFile;
+use crate::record::{FrameJson, schema_of, topic};
+
+/// A frame of a bus log, with its interface.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BusFrame {
+    /// Timestamp, ns (candump: wall-clock time).
+    pub t_ns: u64,
+    /// Interface name.
+    pub iface: String,
+    /// The frame (`t_ns` as above).
+    pub frame: Frame,
+}
+
+/// A line that is not a candump log line.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("line {line}: {reason}")]
+pub struct CandumpError {
+    /// 1-based line number.
+    pub line: usize,
+    /// What is wrong.
+    pub reason: String,
+}
+
+fn parse_ts(s: &str) -> Option<u64> {
+    let s = s.strip_prefix('(')?.strip_suffix(')')?;
+    let (sec, frac) = s.split_once('.')?;
+    if sec.is_empty() || frac.is_empty() || frac.len() > 9 {
+        return None;
+    }
+    let sec: u64 = sec.parse().ok()?;
+    let digits: u64 = frac.parse().ok()?;
+    let ns = digits.checked_mul(10u64.pow(9 - frac.len() as u32))?;
+    sec.checked_mul(1_000_000_000)?.checked_add(ns)
+}
+
+/// Parses one line; Ok(None) for a frame felbrake does not use (remote, FD)
+/// or an empty line.
+pub fn parse_line(line: &str, number: usize) -> Result<Option<BusFrame>, CandumpError> {
+    let err = |reason: &str| CandumpError {
+        line: number,
+        reason: reason.to_string(),
+    };
+    let line = line.trim();
+    if line.is_empty() {
+        return Ok(None);
+    }
+    let mut parts = line.split_ascii_whitespace();
+    let (Some(ts), Some(iface), Some(body)) = (parts.next(), parts.next(), parts.next()) else {
+        return Err(err("expected `(TIME) IFACE ID#DATA`"));
+    };
+    let t_ns = parse_ts(ts).ok_or_else(|| err("bad timestamp (expected `(SECONDS.FRACTION)`)"))?;
+    let (id, data) = body
+        .split_once('#')
+        .ok_or_else(|| err("no `#` between ID and data"))?;
+    if data.starts_with('#') || data.starts_with('R') || data.starts_with('r') {
+        return Ok(None); // CAN FD or remote frame
+    }
+    if !(id.len() == 3 || id.len() == 8) || !id.bytes().all(|b| b.is_ascii_hexdigit()) {
+        return Err(err("bad CAN ID (3 or 8 hex digits)"));
+    }
+    let id = u32::from_str_radix(id, 16).map_err(|_| err("bad CAN ID"))?;
+    if id > 0x1FFF_FFFF {
+        return Err(err("CAN ID beyond 29 bits"));
+    }
+    if data.len() % 2 != 0 || data.len() > 16 || !data.bytes().all(|b| b.is_ascii_hexdigit()) {
+        return Err(err("bad data (up to 8 bytes as hex pairs)"));
+    }
+    let mut bytes = [0u8; 8];
+    for (k, pair) in data.as_bytes().chunks(2).enumerate() {
+        let hex = std::str::from_utf8(pair).map_err(|_| err("bad data"))?;
+        bytes[k] = u8::from_str_radix(hex, 16).map_err(|_| err("bad data"))?;
+    }
+    Ok(Some(BusFrame {
+        t_ns,
+        iface: iface.to_string(),
+        frame: Frame::new(id, &bytes[..data.len() / 2], t_ns),
+    }))
+}
+
+/// Parses a whole log.
+pub fn parse_log(text: &str) -> Result<Vec<BusFrame>, CandumpError> {
+    let mut out = Vec::new();
+    for (k, line) in text.lines().enumerate() {
+        if let Some(f) = parse_line(line, k + 1)? {
+            out.push(f);
+        }
+    }
+    Ok(out)
+}
+
+/// One candump log line.
+pub fn format_line(t_ns: u64, iface: &str, f: &Frame) -> String {
+    let id = if f.id > 0x7FF {
+        format!("{:08X}", f.id)
+    } else {
+        format!("{:03X}", f.id)
+    };
+    let data: String = f.payload().iter().map(|b| format!("{b:02X}")).collect();
+    format!(
+        "({}.{:06}) {iface} {id}#{data}",
+        t_ns / 1_000_000_000,
+        (t_ns % 1_000_000_000) / 1000
+    )
+}
+
+/// Why a conversion failed.
+#[derive(Debug, thiserror::Error)]
+pub enum ConvertError {
+    /// Reading or writing.
+    #[error("{0}")]
+    Io(#[from] std::io::Error),
+    /// The MCAP writer.
+    #[error("writing MCAP: {0}")]
+    Mcap(#[from] mcap::McapError),
+    /// The candump input.
+    #[error("candump log: {0}")]
+    Candump(#[from] CandumpError),
+    /// A frame record that does not parse.
+    #[error("{0}")]
+    Malformed(String),
+}
+
+/// The frames of a felbrake MCAP log (`/can/rx` and `/can/tx`) as a
+/// candump log, in time order (the MCAP log time, wall clock).
+pub fn mcap_to_candump(log: &LogFile, iface: &str) -> Result<String, ConvertError> {
+    let ids = [log.channel_of(topic::CAN_RX), log.channel_of(topic::CAN_TX)];
+    let mut lines: Vec<(u64, usize, String)> = Vec::new();
+    for (k, m) in log.messages.iter().enumerate() {
+        if !ids.contains(&Some(m.channel_id)) {
+            continue;
+        }
+        let j: FrameJson = serde_json::from_slice(&m.data)
+            .map_err(|e| ConvertError::Malformed(format!("frame record {k}: {e}")))?;
+        if j.data.len() > 8 {
+            return Err(ConvertError::Malformed(format!(
+                "frame record {k}: more than 8 data bytes"
+            )));
+        }
+        let f = Frame::new(j.id, &j.data, m.log_time_ns);
+        lines.push((m.log_time_ns, k, format_line(m.log_time_ns, iface, &f)));
+    }
+    lines.sort_by_key(|(t, k, _)| (*t, *k));
+    let mut out = String::with_capacity(lines.len() * 40);
+    for (_, _, l) in lines {
+        out.push_str(&l);
+        out.push('\n');
+    }
+    Ok(out)
+}
+
+/// The metadata record that marks an MCAP file as a bus log.
+pub const BUSLOG_METADATA: &str = "felbrake.buslog";
+
+/// Writes bus frames as an MCAP bus log: felbrake's own frames (BRAKE_CMD,
+/// BRAKE_CTRL_STATUS) on `/can/tx`, all others on `/can/rx` with the
+/// status `unchecked`; the timestamps as they are.
+pub fn frames_to_mcap(frames: &[BusFrame], source: &str, path: &Path) -> Result<(), ConvertError> {
+    let file = std::fs::File::create(path)?;
+    let mut w = mcap::WriteOptions::new()
+        .compression(Some(mcap::Compression::Zstd))
+        .profile("")
+        .library(concat!("felbrake ", env!("CARGO_PKG_VERSION"), " convert"))
+        .create(BufWriter::new(file))?;
+    let schema = w.add_schema("felbrake.CanFrame", "jsonschema", &schema_of::<FrameJson>())?;
+    let none = BTreeMap::new();
+    let rx = w.add_channel(schema, topic::CAN_RX, "json", &none)?;
+    let tx = w.add_channel(schema, topic::CAN_TX, "json", &none)?;
+    let mut meta = BTreeMap::new();
+    meta.insert("source".to_string(), source.to_string());
+    let ifaces: std::collections::BTreeSet<&str> =
+        frames.iter().map(|f| f.iface.as_str()).collect();
+    meta.insert(
+        "interfaces".to_string(),
+        ifaces.into_iter().collect::<Vec<_>>().join(","),
+    );
+    w.write_metadata(&mcap::records::Metadata {
+        name: BUSLOG_METADATA.into(),
+        metadata: meta,
+    })?;
+    for (seq, bf) in frames.iter().enumerate() {
+        let own = bf.frame.id == BrakeCmd::ID || bf.frame.id == BrakeCtrlStatus::ID;
+        let j = FrameJson {
+            t_mono_ns: bf.t_ns,
+            id: bf.frame.id,
+            data: bf.frame.payload().to_vec(),
+            status: if own { "sent" } else { "unchecked" }.into(),
+        };
+        let data = serde_json::to_vec(&j).map_err(|e| ConvertError::Malformed(e.to_string()))?;
+        w.write_to_known_channel(
+            &mcap::records::MessageHeader {
+                channel_id: if own { tx } else { rx },
+                sequence: seq as u32,
+                log_time: bf.t_ns,
+                publish_time: bf.t_ns,
+            },
+            &data,
+        )?;
+    }
+    w.finish()?;
+    w.into_inner().flush()?;
+    Ok(())
+}
+
+/// The frames of a bus log (or of any felbrake log's `/can/rx`), stamped
+/// with their `t_mono_ns`.
+pub fn rx_frames(log: &LogFile) -> Result<Vec<Frame>, ConvertError> {
+    let mut out = Vec::new();
+    for (k, m) in log.topic(topic::CAN_RX).enumerate() {
+        let j: FrameJson = serde_json::from_slice(&m.data)
+            .map_err(|e| ConvertError::Malformed(format!("/can/rx record {k}: {e}")))?;
+        if j.data.len() > 8 {
+            return Err(ConvertError::Malformed(format!(
+                "/can/rx record {k}: more than 8 data bytes"
+            )));
+        }
+        out.push(Frame::new(j.id, &j.data, j.t_mono_ns));
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn lines_round_trip_and_bad_lines_are_errors_not_panics() {
+        let l = "(1765750000.012345) vcan0 1A0#00A1E803E803E803";
+        let f = parse_line(l, 1).unwrap().unwrap();
+        assert_eq!(f.t_ns, 1_765_750_000_012_345_000);
+        assert_eq!((f.frame.id, f.frame.len), (0x1A0, 8));
+        assert_eq!(format_line(f.t_ns, &f.iface, &f.frame), l);
+        let ext = parse_line("(1.5) can0 18FF0011#", 2).unwrap().unwrap();
+        assert_eq!(
+            (ext.frame.id, ext.frame.len, ext.t_ns),
+            (0x18FF_0011, 0, 1_500_000_000)
+        );
+        assert_eq!(
+            format_line(ext.t_ns, "can0", &ext.frame),
+            "(1.500000) can0 18FF0011#"
+        );
+        assert_eq!(parse_line("(1.0) can0 123#R", 3), Ok(None));
+        assert_eq!(parse_line("(1.0) can0 123##1AA", 4), Ok(None));
+        for bad in [
+            "garbage",
+            "(x.1) can0 123#00",
+            "(1.0) can0 12#00",
+            "(1.0) can0 123#0",
+            "(1.0) can0 123#001122334455667788",
+            "(1.0) can0 FFFFFFFF#00",
+            "(1.0) can0 123",
+            "(99999999999999999999.0) can0 123#00",
+            "(1.0000000001) can0 123#00",
+        ] {
+            assert!(parse_line(bad, 9).is_err(), "{bad}");
+        }
+    }
+}
