@@ -47,6 +47,27 @@ impl Default for NetworkConfig {
     }
 }
 
+/// The control law while Braking. The paper's is [`ControlLaw::Fel`]; the
+/// others are the baselines it argues against, for the experiments.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum ControlLaw {
+    /// Eqn 1: `K_p (V_v - V_d) + F(V_d, G_d; W)`, `W` learned by eqn 2.
+    #[default]
+    Fel,
+    /// `K_p (V_v - V_d)` alone: no network, no learning.
+    FeedbackOnly,
+    /// `K_p e + K_i \int e dt + K_d de/dt` with `e = V_v - V_d`, gains
+    /// fixed; the integral starts at 0 each braking and is held while the
+    /// command saturates (anti-windup).
+    Pid {
+        /// Integral gain, A per m.
+        ki_a_per_m: f64,
+        /// Derivative gain, A per m/s^2.
+        kd_a_per_mps2: f64,
+    },
+}
+
 /// Parameters of [`crate::Controller`].
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -101,6 +122,8 @@ pub struct ControllerConfig {
     pub v_sensor_min_mps: f64,
     /// The feedforward network.
     pub network: NetworkConfig,
+    /// The control law (default: the paper's FEL).
+    pub law: ControlLaw,
 }
 
 impl Default for ControllerConfig {
@@ -126,6 +149,7 @@ impl Default for ControllerConfig {
             accel_override_pct: 5.0,
             v_sensor_min_mps: 3.0 / 3.6,
             network: NetworkConfig::default(),
+            law: ControlLaw::Fel,
         }
     }
 }
@@ -176,6 +200,14 @@ impl ControllerConfig {
             1.0,
             "must be at most 1 (learning diverges)",
         );
+        if let ControlLaw::Pid {
+            ki_a_per_m,
+            kd_a_per_mps2,
+        } = self.law
+        {
+            c.non_negative("law.ki_a_per_m", ki_a_per_m);
+            c.non_negative("law.kd_a_per_mps2", kd_a_per_mps2);
+        }
         c.positive("i_max_a", self.i_max_a);
         c.at_most(
             "i_max_a",

@@ -37,7 +37,7 @@ pub mod pattern;
 mod supervisor;
 
 pub use can_defs::{CtrlState, FaultCode};
-pub use config::{ConfigError, ControllerConfig, G_MPS2, NetworkConfig};
+pub use config::{ConfigError, ControlLaw, ControllerConfig, G_MPS2, NetworkConfig};
 pub use network::{Network, WeightsError, WeightsFile};
 pub use node::{ControlNode, CycleOutput, Freshness, NodeConfig, RxCounters, Verdict};
 pub use pattern::{Pattern, PatternError, PatternPoint};

@@ -14,7 +14,7 @@
 use can_defs::{CtrlState, FaultCode};
 use nalgebra::Vector2;
 
-use crate::config::ControllerConfig;
+use crate::config::{ControlLaw, ControllerConfig};
 use crate::network::Network;
 use crate::pattern::{Pattern, PatternError, PatternPoint};
 
@@ -113,6 +113,9 @@ struct Plan {
     pattern: Pattern,
     t_s: f64,
     stopped_s: f64,
+    /// PID baseline: the integral of the velocity error, m, and the last error.
+    e_int_m: f64,
+    e_prev_mps: Option<f64>,
 }
 
 /// The felbrake controller. `step` is pure: no I/O, no clock, no allocation.
@@ -367,6 +370,8 @@ impl Controller {
                                 pattern,
                                 t_s: 0.0,
                                 stopped_s: 0.0,
+                                e_int_m: 0.0,
+                                e_prev_mps: None,
                             });
                             self.state = CtrlState::Braking;
                         }
@@ -436,15 +441,38 @@ impl Controller {
             Some(v) => v,
             None => p.v_mps,
         };
-        let i_fb = self.cfg.kp_a_per_mps * (v - p.v_mps);
-        let i_fb = finite(i_fb).unwrap_or(0.0);
-        let i_ff = match finite(scale * fw.y) {
-            Some(i) => i,
-            None => {
-                out.flags.nan_fallback = true;
+        let e = v - p.v_mps;
+        let mut i_fb = self.cfg.kp_a_per_mps * e;
+        let i_ff = match self.cfg.law {
+            ControlLaw::Fel => match finite(scale * fw.y) {
+                Some(i) => i,
+                None => {
+                    out.flags.nan_fallback = true;
+                    0.0
+                }
+            },
+            ControlLaw::FeedbackOnly => 0.0,
+            ControlLaw::Pid {
+                ki_a_per_m,
+                kd_a_per_mps2,
+            } => {
+                if let Some(plan) = self.plan.as_mut() {
+                    let de = plan.e_prev_mps.map_or(0.0, |ep| (e - ep) / dt.max(1e-6));
+                    let trial = i_fb + ki_a_per_m * (plan.e_int_m + e * dt) + kd_a_per_mps2 * de;
+                    // Anti-windup: integrate only while not pushing further
+                    // into a saturated command.
+                    let saturating =
+                        (trial < 0.0 && e < 0.0) || (trial > self.cfg.i_max_a && e > 0.0);
+                    if !saturating {
+                        plan.e_int_m += e * dt;
+                    }
+                    plan.e_prev_mps = Some(e);
+                    i_fb += ki_a_per_m * plan.e_int_m + kd_a_per_mps2 * de;
+                }
                 0.0
             }
         };
+        let i_fb = finite(i_fb).unwrap_or(0.0);
         out.i_fb_a = i_fb;
         out.i_ff_a = i_ff;
         let raw = i_ff + i_fb;
@@ -455,6 +483,7 @@ impl Controller {
         let pushes_into_saturation =
             (raw < 0.0 && i_fb < 0.0) || (raw > self.cfg.i_max_a && i_fb > 0.0);
         let may_learn = self.cfg.learning
+            && self.cfg.law == ControlLaw::Fel
             && !out.flags.nan_fallback
             && !pushes_into_saturation
             && !below_cutoff
@@ -825,6 +854,55 @@ mod tests {
         let w = *c.network();
         c.step(&inputs(V0 + 0.5, 43.0), DT);
         assert_eq!(*c.network(), w);
+    }
+
+    #[test]
+    fn the_baseline_laws_have_no_network_and_the_pid_integrates() {
+        let fb_only = ControllerConfig {
+            law: ControlLaw::FeedbackOnly,
+            ..cfg()
+        };
+        let mut c = Controller::new(fb_only);
+        braking(&mut c);
+        let w = *c.network();
+        let o = c.step(&inputs(V0 + 0.5, 43.0), DT);
+        assert_eq!(o.i_ff_a, 0.0);
+        assert!((o.i_fb_a - 0.5 * cfg().kp_a_per_mps).abs() < 1e-9);
+        assert!(
+            !o.learning && *c.network() == w,
+            "no learning without the network"
+        );
+
+        let (ki, kd) = (2.0, 0.0);
+        let mut c = Controller::new(ControllerConfig {
+            law: ControlLaw::Pid {
+                ki_a_per_m: ki,
+                kd_a_per_mps2: kd,
+            },
+            ..cfg()
+        });
+        braking(&mut c);
+        // A steady 0.1 m/s too fast: K_p e plus a growing K_i * integral.
+        let mut fb = Vec::new();
+        for _ in 0..5 {
+            let o = c.step(&inputs(V0 + 0.1, 43.0), DT);
+            assert_eq!(o.i_ff_a, 0.0);
+            fb.push(o.i_fb_a);
+        }
+        assert!(fb.windows(2).all(|w| w[1] > w[0]), "{fb:?}");
+        let e = fb[1] - fb[0];
+        assert!((e - ki * 0.1 * DT).abs() < 0.02, "integral step {e}");
+        // Bad gains are refused by validation.
+        let bad = ControllerConfig {
+            law: ControlLaw::Pid {
+                ki_a_per_m: f64::NAN,
+                kd_a_per_mps2: -1.0,
+            },
+            ..cfg()
+        };
+        let errs = bad.validate("controller.").unwrap_err();
+        assert!(errs.iter().any(|e| e.key == "controller.law.ki_a_per_m"));
+        assert!(errs.iter().any(|e| e.key == "controller.law.kd_a_per_mps2"));
     }
 
     #[test]

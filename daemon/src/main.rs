@@ -7,6 +7,7 @@ use clap::{Parser, Subcommand};
 use controller::{G_MPS2, Pattern};
 
 mod daemon_cmd;
+mod experiment_cmd;
 mod replay_cmd;
 mod sim;
 
@@ -47,6 +48,10 @@ enum Command {
     /// frames onto a CAN interface instead. A log cut short (killed
     /// mid-write) replays up to its last whole chunk.
     Replay(replay_cmd::ReplayArgs),
+    /// Reproduce the paper's experiments against baselines, or sweep beyond
+    /// them; writes summary.json, REPORT.md and figures.
+    #[command(subcommand)]
+    Experiment(experiment_cmd::ExperimentCmd),
     /// Convert a candump -l log to MCAP, or the frames of an MCAP log to a
     /// candump -l log (by the file extensions: .log, .mcap).
     Convert(replay_cmd::ConvertArgs),
@@ -147,6 +152,7 @@ fn main() -> Result<()> {
         Command::Run(args) => daemon_cmd::run_daemon(&args),
         Command::Replay(args) => replay_cmd::run(&args),
         Command::Convert(args) => replay_cmd::convert(&args),
+        Command::Experiment(cmd) => experiment_cmd::run(&cmd),
         Command::CheckConfig { config, quiet } => daemon_cmd::check_config(&config, quiet),
         Command::Sim(args) => sim::run(&args),
         Command::Pattern {

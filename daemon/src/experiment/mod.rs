@@ -1,0 +1,633 @@
+//! The paper's experiments (section 3) in the lockstep simulation, beside
+//! baselines, with metrics per trial, a report and figures; and a sweep
+//! over the car and the road beyond the paper's conditions.
+//!
+//! - [`paper`]: step 1 (20 trials, eta 0.001), step 2 (eta 0.005), the
+//!   generalisation tests with learning off, and the adaptation tests
+//!   (+200 kg, 3 % downgrade) with learning on against off;
+//! - baselines on the same scenarios: feedback only (`K_p` alone) and a PID
+//!   tuned once on the nominal car (step 2) and then left alone;
+//! - [`sweep`]: grade, added mass, pad friction, initial speed and A_max
+//!   drawn at random (seeded), all cores, every law on every car;
+//! - [`report`] writes `summary.json` and `REPORT.md`, [`plot`] the figures.
+
+pub mod plot;
+pub mod report;
+
+use controller::{ControlLaw, Controller, ControllerConfig, G_MPS2, Network, Pattern};
+use serde::Serialize;
+use vplant::{CycleRecord, Lockstep, Observer, Scenario, ScenarioError, Summary};
+
+/// A control law under test, by name.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub enum Law {
+    /// The paper's feedback-error learning.
+    Fel,
+    /// K_p alone.
+    FeedbackOnly,
+    /// The fixed-gain PID.
+    Pid {
+        /// K_p, A per m/s.
+        kp: f64,
+        /// K_i, A per m.
+        ki: f64,
+        /// K_d, A per m/s^2.
+        kd: f64,
+    },
+}
+
+impl Law {
+    /// Short name for tables.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::Fel => "FEL",
+            Self::FeedbackOnly => "feedback only",
+            Self::Pid { .. } => "PID",
+        }
+    }
+
+    /// The controller configuration for this law on top of `base`.
+    pub fn apply(&self, base: ControllerConfig) -> ControllerConfig {
+        let mut c = base;
+        match *self {
+            Self::Fel => c.law = ControlLaw::Fel,
+            Self::FeedbackOnly => {
+                c.law = ControlLaw::FeedbackOnly;
+                c.learning = false;
+            }
+            Self::Pid { kp, ki, kd } => {
+                c.law = ControlLaw::Pid {
+                    ki_a_per_m: ki,
+                    kd_a_per_mps2: kd,
+                };
+                c.kp_a_per_mps = kp;
+                c.learning = false;
+            }
+        }
+        c
+    }
+}
+
+/// How the controller reads a wheel speed of 0.
+///
+/// The wheel speed sensors read 0 below 3 km/h. The paper's controller takes
+/// the reading as it is: below the cut-off the feedback sees the car as
+/// stopped and learning goes on, which is what makes its car creep at about
+/// 3 km/h on the downgrade with learning off. felbrake's default
+/// (`v_sensor_min_mps`) takes a 0 while braking as "somewhere below the
+/// cut-off" and pauses learning there.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Mode {
+    /// As in the paper: the reading at face value.
+    Paper,
+    /// felbrake's cut-off handling.
+    Felbrake,
+}
+
+impl Mode {
+    /// The scenario's controller in this mode.
+    pub fn apply(self, mut sc: Scenario) -> Scenario {
+        if self == Self::Paper {
+            sc.controller.v_sensor_min_mps = 0.0;
+        }
+        sc
+    }
+    /// Name for tables.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Paper => "paper",
+            Self::Felbrake => "felbrake",
+        }
+    }
+}
+
+/// The time series of a trial, one point per control cycle.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Series {
+    /// Time, s.
+    pub t_s: Vec<f64>,
+    /// Actual speed (ground truth), m/s.
+    pub v_mps: Vec<f64>,
+    /// Desired speed V_d, m/s (NaN before braking).
+    pub v_des_mps: Vec<f64>,
+    /// Brake pressure (ground truth), MPa.
+    pub p_mpa: Vec<f64>,
+    /// Commanded current, A.
+    pub i_cmd_a: Vec<f64>,
+    /// Feedforward current, A.
+    pub i_ff_a: Vec<f64>,
+    /// Feedback current, A.
+    pub i_fb_a: Vec<f64>,
+}
+
+impl Series {
+    /// Velocity error V_v - V_d while the pattern is followed.
+    pub fn v_error(&self) -> Vec<(f64, f64)> {
+        self.t_s
+            .iter()
+            .zip(self.v_mps.iter().zip(&self.v_des_mps))
+            .filter(|(_, (_, d))| d.is_finite())
+            .map(|(&t, (&v, &d))| (t, v - d))
+            .collect()
+    }
+}
+
+struct Recorder<'a>(&'a mut Series);
+impl Observer for Recorder<'_> {
+    fn on_cycle(&mut self, r: &CycleRecord<'_>) {
+        let o = &r.out.outputs;
+        let s = &mut *self.0;
+        s.t_s.push(r.truth.t_s);
+        s.v_mps.push(r.truth.v_mps);
+        let following = matches!(o.state, controller::CtrlState::Braking);
+        s.v_des_mps
+            .push(if following { o.v_des_mps } else { f64::NAN });
+        s.p_mpa.push(r.truth.p_brake_pa * 1e-6);
+        s.i_cmd_a.push(o.i_cmd_a);
+        s.i_ff_a.push(o.i_ff_a);
+        s.i_fb_a.push(o.i_fb_a);
+    }
+}
+
+/// The metrics of one trial (the issue's list).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Metrics {
+    /// RMS of V_v - V_d while following the pattern, m/s.
+    pub rms_v_error_mps: f64,
+    /// Largest |V_v - V_d|, m/s.
+    pub max_v_error_mps: f64,
+    /// Final gap minus the target gap, m (positive: short of the target).
+    pub stop_error_m: f64,
+    /// Speed at the end, m/s.
+    pub final_speed_mps: f64,
+    /// Peak deceleration, m/s^2.
+    pub peak_decel_mps2: f64,
+    /// Peak jerk, m/s^3.
+    pub peak_jerk_mps3: f64,
+    /// From the start of braking to rest, s (None: did not stop).
+    pub time_to_stop_s: Option<f64>,
+    /// Share of |I_fb| in the command.
+    pub feedback_share: f64,
+    /// Came to rest.
+    pub stopped: bool,
+    /// Smallest gap to the lead vehicle, m (negative: collision).
+    pub min_gap_m: f64,
+}
+
+impl From<&Summary> for Metrics {
+    fn from(s: &Summary) -> Self {
+        Self {
+            rms_v_error_mps: s.rms_v_error_mps,
+            max_v_error_mps: s.max_v_error_mps,
+            stop_error_m: s.stop_error_m,
+            final_speed_mps: s.final_speed_mps,
+            peak_decel_mps2: s.peak_decel_mps2,
+            peak_jerk_mps3: s.peak_jerk_mps3,
+            time_to_stop_s: s.time_to_stop_s,
+            feedback_share: s.feedback_share,
+            stopped: s.stopped,
+            min_gap_m: s.min_gap_m,
+        }
+    }
+}
+
+/// One trial.
+#[derive(Debug, Clone, Serialize)]
+pub struct Trial {
+    /// Experiment (step1, step2, generalisation, adaptation, ...).
+    pub experiment: String,
+    /// How the controller read the sensor cut-off.
+    pub mode: Mode,
+    /// Scenario name.
+    pub scenario: String,
+    /// Control law.
+    pub law: Law,
+    /// Learning on.
+    pub learning: bool,
+    /// Trial number within its experiment, from 1.
+    pub trial: u32,
+    /// Metrics.
+    pub metrics: Metrics,
+    /// Learning updates in the trial.
+    pub learning_updates: u64,
+    /// Time series (not in summary.json; drawn in the figures).
+    #[serde(skip)]
+    pub series: Series,
+}
+
+/// Runs `sc` once with `ctrl`; returns the trial and the controller with
+/// what it learned.
+pub fn run_trial(
+    experiment: &str,
+    mode: Mode,
+    sc: &Scenario,
+    ctrl: Controller,
+    law: Law,
+    trial: u32,
+) -> (Trial, Controller) {
+    let learning = ctrl.config().learning;
+    let mut sim = Lockstep::new(sc, ctrl);
+    let mut series = Series::default();
+    let s = sim.run(&mut Recorder(&mut series));
+    let t = Trial {
+        experiment: experiment.to_string(),
+        mode,
+        scenario: sc.name.clone(),
+        law,
+        learning,
+        trial,
+        metrics: Metrics::from(&s),
+        learning_updates: s.learning_updates,
+        series,
+    };
+    (t, sim.into_controller())
+}
+
+/// `sc` with its controller set to `law`, learning as given.
+pub fn with_law(sc: &Scenario, law: Law, learning: bool) -> Scenario {
+    let mut sc = sc.clone();
+    sc.controller = law.apply(sc.controller);
+    if law == Law::Fel {
+        sc.controller.learning = learning;
+    }
+    sc
+}
+
+/// How long the experiments are.
+#[derive(Debug, Clone, Copy)]
+pub struct PaperOptions {
+    /// Step-1 trials (paper: 20).
+    pub step1_trials: u32,
+    /// Seed of the initial weights, uniform in [-1, 1].
+    pub seed: u64,
+}
+
+impl Default for PaperOptions {
+    fn default() -> Self {
+        Self {
+            step1_trials: 20,
+            seed: 1,
+        }
+    }
+}
+
+/// The gains of the PID baseline and how they were found.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct PidTuning {
+    /// K_p, A per m/s.
+    pub kp: f64,
+    /// K_i, A per m.
+    pub ki: f64,
+    /// K_d, A per m/s^2.
+    pub kd: f64,
+    /// The cost at the chosen gains (RMS velocity error + 0.5 |stop error|).
+    pub cost: f64,
+    /// Gain sets tried.
+    pub tried: usize,
+}
+
+impl PidTuning {
+    /// The baseline law with these gains.
+    pub fn law(&self) -> Law {
+        Law::Pid {
+            kp: self.kp,
+            ki: self.ki,
+            kd: self.kd,
+        }
+    }
+}
+
+fn cost(m: &Metrics) -> f64 {
+    if m.min_gap_m < 0.0 || !m.stopped {
+        return 1e3 + m.final_speed_mps - m.min_gap_m.min(0.0);
+    }
+    m.rms_v_error_mps + 0.5 * m.stop_error_m.abs()
+}
+
+/// Tunes the PID once, on the nominal car of step 2, by a grid search;
+/// the gains are then used unchanged on every other car and road.
+pub fn tune_pid(step2: &Scenario) -> PidTuning {
+    let mut best = PidTuning {
+        kp: 1.0,
+        ki: 0.0,
+        kd: 0.0,
+        cost: f64::INFINITY,
+        tried: 0,
+    };
+    let grid: Vec<(f64, f64, f64)> = [0.5, 1.0, 2.0, 3.0, 4.0]
+        .iter()
+        .flat_map(|&kp| {
+            [0.0, 0.25, 0.5, 1.0, 2.0, 4.0]
+                .iter()
+                .flat_map(move |&ki| [0.0, 0.1, 0.3].iter().map(move |&kd| (kp, ki, kd)))
+        })
+        .collect();
+    use rayon::prelude::*;
+    let results: Vec<((f64, f64, f64), f64)> = grid
+        .par_iter()
+        .map(|&(kp, ki, kd)| {
+            let law = Law::Pid { kp, ki, kd };
+            let sc = with_law(step2, law, false);
+            let (t, _) = run_trial(
+                "tuning",
+                Mode::Felbrake,
+                &sc,
+                Controller::new(sc.controller),
+                law,
+                1,
+            );
+            ((kp, ki, kd), cost(&t.metrics))
+        })
+        .collect();
+    best.tried = results.len();
+    for ((kp, ki, kd), c) in results {
+        if c < best.cost {
+            best = PidTuning {
+                kp,
+                ki,
+                kd,
+                cost: c,
+                tried: best.tried,
+            };
+        }
+    }
+    best
+}
+
+/// Everything the paper experiments produce.
+#[derive(Debug, Clone, Serialize)]
+pub struct PaperResults {
+    /// Every trial of every experiment and law.
+    pub trials: Vec<Trial>,
+    /// The PID baseline's gains.
+    pub pid: PidTuning,
+    /// The weights after step 2 (the start of generalisation and adaptation).
+    #[serde(skip)]
+    pub weights_step2: Option<Network>,
+}
+
+impl PaperResults {
+    /// The trials of an experiment and law, in a mode.
+    pub fn find<'a>(
+        &'a self,
+        mode: Mode,
+        experiment: &'a str,
+        law: &'a str,
+    ) -> impl Iterator<Item = &'a Trial> + 'a {
+        self.trials
+            .iter()
+            .filter(move |t| t.mode == mode && t.experiment == experiment && t.law.name() == law)
+    }
+}
+
+fn builtin(name: &str) -> Result<Scenario, ScenarioError> {
+    Scenario::builtin(name)
+}
+
+/// FEL through the paper's sequence in `mode`: step 1, step 2 from its
+/// weights, then generalisation and adaptation from the step-2 weights.
+fn fel_sequence(
+    mode: Mode,
+    o: &PaperOptions,
+    trials: &mut Vec<Trial>,
+    progress: &mut impl FnMut(&str),
+) -> Result<Network, ScenarioError> {
+    let m = mode.name();
+    // 1. Step 1: weights uniform in [-1, 1], eta 0.001, 20 trials.
+    let step1 = mode.apply(builtin("step1")?);
+    let mut net = Network::random(o.seed);
+    for k in 1..=o.step1_trials {
+        let (t, c) = run_trial(
+            "step1",
+            mode,
+            &step1,
+            Controller::with_network(step1.controller, net),
+            Law::Fel,
+            k,
+        );
+        progress(&format!(
+            "[{m}] step 1 trial {k:2}: RMS velocity error {:.3} m/s, feedback share {:.3}",
+            t.metrics.rms_v_error_mps, t.metrics.feedback_share
+        ));
+        trials.push(t);
+        net = *c.network();
+    }
+    // 2. Step 2: from the step-1 weights, eta 0.005, the first trial.
+    let step2 = mode.apply(builtin("step2")?);
+    let (t, c) = run_trial(
+        "step2",
+        mode,
+        &step2,
+        Controller::with_network(step2.controller, net),
+        Law::Fel,
+        1,
+    );
+    progress(&format!(
+        "[{m}] step 2 trial 1: stop error {:+.3} m",
+        t.metrics.stop_error_m
+    ));
+    trials.push(t);
+    let w2 = *c.network();
+
+    // 3. Generalisation (learning off) and 4. adaptation (on against off).
+    let cases: [(&str, &str, bool); 6] = [
+        ("generalisation", "gen_20kph_0.2g", false),
+        ("generalisation", "gen_30kph_0.15g", false),
+        ("adaptation", "mass_plus200", true),
+        ("adaptation", "mass_plus200", false),
+        ("adaptation", "downgrade3", true),
+        ("adaptation", "downgrade3", false),
+    ];
+    for (exp, name, learning) in cases {
+        let sc = with_law(&mode.apply(builtin(name)?), Law::Fel, learning);
+        let (t, _) = run_trial(
+            exp,
+            mode,
+            &sc,
+            Controller::with_network(sc.controller, w2),
+            Law::Fel,
+            1,
+        );
+        progress(&format!(
+            "[{m}] {name} learning {}: {}, stop error {:+.3} m, final speed {:.2} km/h",
+            if learning { "on" } else { "off" },
+            if t.metrics.stopped {
+                "stopped"
+            } else {
+                "did not stop"
+            },
+            t.metrics.stop_error_m,
+            t.metrics.final_speed_mps * 3.6
+        ));
+        trials.push(t);
+    }
+    Ok(w2)
+}
+
+/// Runs the paper's experiments (FEL as in the paper, and with felbrake's
+/// cut-off handling) and the baselines. `progress` is called with a line
+/// for each finished trial.
+pub fn paper(
+    o: &PaperOptions,
+    mut progress: impl FnMut(&str),
+) -> Result<PaperResults, ScenarioError> {
+    let mut trials = Vec::new();
+    fel_sequence(Mode::Paper, o, &mut trials, &mut progress)?;
+    let w2 = fel_sequence(Mode::Felbrake, o, &mut trials, &mut progress)?;
+
+    // The PID baseline, tuned once on the nominal car (step 2).
+    let step2 = builtin("step2")?;
+    let pid = tune_pid(&step2);
+    progress(&format!(
+        "PID tuned on step 2 ({} gain sets): K_p {} K_i {} K_d {}",
+        pid.tried, pid.kp, pid.ki, pid.kd
+    ));
+    let pid_law = pid.law();
+    // Baselines on every scenario, with felbrake's cut-off handling.
+    for law in [Law::FeedbackOnly, pid_law] {
+        for (exp, name) in [
+            ("step1", "step1"),
+            ("step2", "step2"),
+            ("generalisation", "gen_20kph_0.2g"),
+            ("generalisation", "gen_30kph_0.15g"),
+            ("adaptation", "mass_plus200"),
+            ("adaptation", "downgrade3"),
+        ] {
+            let sc = with_law(&builtin(name)?, law, false);
+            let (t, _) = run_trial(
+                exp,
+                Mode::Felbrake,
+                &sc,
+                Controller::new(sc.controller),
+                law,
+                1,
+            );
+            progress(&format!(
+                "{} on {name}: stop error {:+.3} m, RMS velocity error {:.3} m/s",
+                law.name(),
+                t.metrics.stop_error_m,
+                t.metrics.rms_v_error_mps
+            ));
+            trials.push(t);
+        }
+    }
+    Ok(PaperResults {
+        trials,
+        pid,
+        weights_step2: Some(w2),
+    })
+}
+
+/// One car and road of the sweep.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct SweepPoint {
+    /// Road grade, % (negative: downhill).
+    pub grade_pct: f64,
+    /// Added mass, kg.
+    pub added_mass_kg: f64,
+    /// Pad friction against nominal (1 = nominal).
+    pub pad_mu_scale: f64,
+    /// Initial speed, km/h.
+    pub v0_kph: f64,
+    /// A_max of the pattern, G.
+    pub a_max_g: f64,
+}
+
+/// A sweep point's result for one law.
+#[derive(Debug, Clone, Serialize)]
+pub struct SweepResult {
+    /// The car and road.
+    pub point: SweepPoint,
+    /// The law.
+    pub law: Law,
+    /// Metrics.
+    pub metrics: Metrics,
+}
+
+/// The sweep's points: `n` draws, uniform in each range, seeded.
+pub fn sweep_points(n: usize, seed: u64) -> Vec<SweepPoint> {
+    let mut rng = vplant::rng::Rng::new(seed, 77);
+    let mut u = |lo: f64, hi: f64| lo + (hi - lo) * rng.uniform();
+    (0..n)
+        .map(|_| SweepPoint {
+            grade_pct: u(-6.0, 6.0),
+            added_mass_kg: u(0.0, 400.0),
+            pad_mu_scale: u(0.75, 1.25),
+            v0_kph: u(10.0, 60.0),
+            a_max_g: u(0.15, 0.3),
+        })
+        .collect()
+}
+
+/// The scenario of a sweep point: `base` (step 2) with the car and road
+/// changed, the stop point set where the pattern is feasible at the point's
+/// A_max.
+pub fn sweep_scenario(base: &Scenario, p: &SweepPoint) -> Scenario {
+    let mut sc = base.clone();
+    sc.name = format!(
+        "sweep g{:+.1}% m+{:.0} mu{:.2} v{:.0} a{:.3}",
+        p.grade_pct, p.added_mass_kg, p.pad_mu_scale, p.v0_kph, p.a_max_g
+    );
+    sc.road.grade_pct = p.grade_pct;
+    sc.vehicle.added_mass_kg = p.added_mass_kg;
+    sc.vehicle.pad_mu_scale = p.pad_mu_scale;
+    sc.vehicle.v0_kph = p.v0_kph;
+    let a = p.a_max_g * G_MPS2;
+    sc.controller.a_max_mps2 = a;
+    let v = p.v0_kph / 3.6;
+    // The shortest L_s with a feasible pattern, with 30 % to spare.
+    let mut l_s = v * v / (2.0 * a);
+    while Pattern::new(v, a, l_s).is_err() && l_s < 500.0 {
+        l_s *= 1.05;
+    }
+    l_s *= 1.3;
+    sc.controller.plan_range_m = l_s;
+    sc.lead.distance_m = sc.controller.stop_gap_m + l_s + 0.5;
+    let duration = Pattern::new(v, a, l_s).map_or(30.0, |pt| pt.duration_s());
+    sc.end.max_s = duration + 15.0;
+    sc
+}
+
+/// Runs every law on every point in parallel; `tick` after each run.
+pub fn sweep(
+    base: &Scenario,
+    points: &[SweepPoint],
+    laws: &[Law],
+    w_fel: Network,
+    tick: impl Fn() + Sync,
+) -> Vec<SweepResult> {
+    use rayon::prelude::*;
+    let jobs: Vec<(SweepPoint, Law)> = points
+        .iter()
+        .flat_map(|p| laws.iter().map(move |l| (*p, *l)))
+        .collect();
+    jobs.par_iter()
+        .map(|&(point, law)| {
+            let sc = with_law(&sweep_scenario(base, &point), law, law == Law::Fel);
+            let ctrl = match law {
+                Law::Fel => Controller::with_network(sc.controller, w_fel),
+                _ => Controller::new(sc.controller),
+            };
+            let mut sim = Lockstep::new(&sc, ctrl);
+            let s = sim.run(&mut vplant::NoObserver);
+            tick();
+            SweepResult {
+                point,
+                law,
+                metrics: Metrics::from(&s),
+            }
+        })
+        .collect()
+}
+
+/// p50, p95 and max of a sample (NaN when empty).
+pub fn quantiles(mut xs: Vec<f64>) -> (f64, f64, f64) {
+    xs.retain(|x| x.is_finite());
+    if xs.is_empty() {
+        return (f64::NAN, f64::NAN, f64::NAN);
+    }
+    xs.sort_by(f64::total_cmp);
+    let q = |p: f64| xs[((xs.len() - 1) as f64 * p).round() as usize];
+    (q(0.5), q(0.95), xs[xs.len() - 1])
+}

@@ -1,0 +1,699 @@
+//! `summary.json`, `REPORT.md` and the figures of the experiments, and the
+//! paper's qualitative claims checked against our results.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use serde::Serialize;
+
+use super::plot::{Line, Panel, PlotError, figure};
+use super::{Law, Mode, PaperResults, SweepResult, Trial, quantiles};
+
+/// A claim of the paper, and whether our run bears it out.
+#[derive(Debug, Clone, Serialize)]
+pub struct Claim {
+    /// What the paper says.
+    pub paper: String,
+    /// What we measured.
+    pub ours: String,
+    /// Our result agrees.
+    pub holds: bool,
+}
+
+fn fel<'a>(
+    r: &'a PaperResults,
+    mode: Mode,
+    exp: &'a str,
+    scenario: &'a str,
+    learning: bool,
+) -> Option<&'a Trial> {
+    r.find(mode, exp, "FEL")
+        .find(|t| t.scenario == scenario && t.learning == learning)
+}
+
+/// The paper's qualitative claims (section 3), each with our figures, for
+/// FEL as the paper has it (the sensor reading at face value).
+pub fn claims(r: &PaperResults) -> Vec<Claim> {
+    let p = Mode::Paper;
+    let mut out = Vec::new();
+    let step1: Vec<&Trial> = r.find(p, "step1", "FEL").collect();
+    if let (Some(first), Some(last)) = (step1.first(), step1.last()) {
+        let tail: Vec<f64> = step1
+            .iter()
+            .rev()
+            .take(5)
+            .map(|t| t.metrics.rms_v_error_mps)
+            .collect();
+        let spread = tail.iter().cloned().fold(f64::NEG_INFINITY, f64::max)
+            - tail.iter().cloned().fold(f64::INFINITY, f64::min);
+        let (e1, en) = (first.metrics.rms_v_error_mps, last.metrics.rms_v_error_mps);
+        out.push(Claim {
+            paper: format!("Step 1: the velocity error converges over {} trials", step1.len()),
+            ours: format!(
+                "RMS velocity error {e1:.3} m/s in trial 1, {en:.3} m/s in trial {}; the last 5 trials within {spread:.3} m/s",
+                step1.len()
+            ),
+            holds: en < 0.5 * e1 && spread < 0.1 * e1.max(en) + 0.01,
+        });
+        let (f1, fnn) = (first.metrics.feedback_share, last.metrics.feedback_share);
+        out.push(Claim {
+            paper: "Step 1: the feedback share of the command falls towards zero".into(),
+            ours: format!(
+                "feedback share {f1:.3} in trial 1, {fnn:.3} in trial {}",
+                step1.len()
+            ),
+            holds: fnn < 0.6 * f1,
+        });
+    }
+    if let Some(t) = fel(r, p, "step2", "step2", true) {
+        let m = &t.metrics;
+        out.push(Claim {
+            paper: "Step 2 (full stop, eta 0.005): the first trial completes correctly".into(),
+            ours: format!(
+                "trial 1: {}, stop error {:+.3} m, closest gap {:.2} m, RMS velocity error {:.3} m/s",
+                if m.stopped { "stopped" } else { "did not stop" },
+                m.stop_error_m,
+                m.min_gap_m,
+                m.rms_v_error_mps
+            ),
+            holds: m.stopped && m.stop_error_m.abs() < 1.5 && m.min_gap_m > 0.0,
+        });
+    }
+    for sc in ["gen_20kph_0.2g", "gen_30kph_0.15g"] {
+        if let Some(t) = fel(r, p, "generalisation", sc, false) {
+            let m = &t.metrics;
+            out.push(Claim {
+                paper: format!(
+                    "Generalisation, learning off ({sc}): good control without further learning"
+                ),
+                ours: format!(
+                    "{}, stop error {:+.3} m, RMS velocity error {:.3} m/s",
+                    if m.stopped { "stopped" } else { "did not stop" },
+                    m.stop_error_m,
+                    m.rms_v_error_mps
+                ),
+                holds: m.stopped
+                    && m.min_gap_m > 0.0
+                    && m.stop_error_m.abs() < 1.5
+                    && m.rms_v_error_mps < 0.5,
+            });
+        }
+    }
+    if let (Some(on), Some(off)) = (
+        fel(r, p, "adaptation", "mass_plus200", true),
+        fel(r, p, "adaptation", "mass_plus200", false),
+    ) {
+        out.push(Claim {
+            paper: "+200 kg: with learning on the controller adapts to the heavier car (stops closer to the target than with learning off)".into(),
+            ours: format!(
+                "learning on: stop error {:+.3} m, RMS {:.3} m/s; off: {:+.3} m, RMS {:.3} m/s",
+                on.metrics.stop_error_m, on.metrics.rms_v_error_mps, off.metrics.stop_error_m, off.metrics.rms_v_error_mps
+            ),
+            holds: on.metrics.stopped
+                && on.metrics.min_gap_m > 0.0
+                && on.metrics.stop_error_m.abs() <= off.metrics.stop_error_m.abs() + 0.05,
+        });
+    }
+    if let Some(off) = fel(r, p, "adaptation", "downgrade3", false) {
+        let v = off.metrics.final_speed_mps * 3.6;
+        out.push(Claim {
+            paper: "3 % downgrade, learning off: the car never stops and creeps at about 3 km/h"
+                .into(),
+            ours: format!(
+                "{} at the end, final speed {v:.2} km/h",
+                if off.metrics.stopped {
+                    "stopped"
+                } else {
+                    "moving"
+                }
+            ),
+            holds: !off.metrics.stopped && (1.0..6.0).contains(&v),
+        });
+    }
+    if let Some(on) = fel(r, p, "adaptation", "downgrade3", true) {
+        out.push(Claim {
+            paper: "3 % downgrade, learning on: the car stops".into(),
+            ours: format!(
+                "{}, stop error {:+.3} m",
+                if on.metrics.stopped {
+                    "stopped"
+                } else {
+                    "did not stop"
+                },
+                on.metrics.stop_error_m
+            ),
+            holds: on.metrics.stopped && on.metrics.min_gap_m > 0.0,
+        });
+    }
+    out
+}
+
+fn opt(v: Option<f64>) -> String {
+    v.map_or_else(|| "-".into(), |x| format!("{x:.2}"))
+}
+
+fn trial_row(t: &Trial) -> String {
+    let m = &t.metrics;
+    format!(
+        "| {} | {} | {} | {} | {} | {} | {:.3} | {:.3} | {:+.3} | {:.2} | {:.2} | {:.2} | {} | {:.3} |",
+        t.mode.name(),
+        t.experiment,
+        t.scenario,
+        t.law.name(),
+        if t.learning { "on" } else { "off" },
+        t.trial,
+        m.rms_v_error_mps,
+        m.max_v_error_mps,
+        m.stop_error_m,
+        m.final_speed_mps * 3.6,
+        m.peak_decel_mps2,
+        m.peak_jerk_mps3,
+        opt(m.time_to_stop_s),
+        m.feedback_share
+    )
+}
+
+const TRIAL_HEADER: &str = "| mode | experiment | scenario | law | learning | trial | RMS v error, m/s | max v error, m/s | stop error, m | final speed, km/h | peak decel, m/s² | peak jerk, m/s³ | time to stop, s | feedback share |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n";
+
+fn series_line(
+    t: &Trial,
+    f: impl Fn(&super::Series) -> Vec<(f64, f64)>,
+    label: &str,
+    color: usize,
+    dashed: bool,
+) -> Line {
+    Line {
+        label: label.to_string(),
+        points: f(&t.series),
+        color,
+        dashed,
+    }
+}
+
+fn v_kph(s: &super::Series) -> Vec<(f64, f64)> {
+    s.t_s
+        .iter()
+        .zip(&s.v_mps)
+        .map(|(&t, &v)| (t, v * 3.6))
+        .collect()
+}
+
+fn v_des_kph(s: &super::Series) -> Vec<(f64, f64)> {
+    s.t_s
+        .iter()
+        .zip(&s.v_des_mps)
+        .map(|(&t, &v)| (t, v * 3.6))
+        .collect()
+}
+
+fn zip(t: &[f64], y: &[f64]) -> Vec<(f64, f64)> {
+    t.iter().copied().zip(y.iter().copied()).collect()
+}
+
+/// The paper-like figures; returns their base names.
+fn paper_figures(r: &PaperResults, dir: &Path) -> Result<Vec<(String, String)>, PlotError> {
+    let mut figs = Vec::new();
+    let p = Mode::Paper;
+    let step1: Vec<&Trial> = r.find(p, "step1", "FEL").collect();
+    let n = step1.len();
+    let picks: Vec<&Trial> = [1, 10, 20]
+        .iter()
+        .filter_map(|&k| step1.iter().find(|t| t.trial == k.min(n as u32)).copied())
+        .collect();
+    let mut pressure = Vec::new();
+    let mut velocity = Vec::new();
+    let mut error = Vec::new();
+    for (c, t) in picks.iter().enumerate() {
+        let lab = format!("trial {}", t.trial);
+        pressure.push(series_line(t, |s| zip(&s.t_s, &s.p_mpa), &lab, c, false));
+        velocity.push(series_line(t, v_kph, &lab, c, false));
+        error.push(series_line(
+            t,
+            |s| s.v_error().into_iter().map(|(t, e)| (t, e * 3.6)).collect(),
+            &lab,
+            c,
+            false,
+        ));
+    }
+    if let Some(t) = picks.last() {
+        velocity.push(series_line(t, v_des_kph, "desired", 5, true));
+    }
+    let name = "fig8_step1";
+    figure(
+        &dir.join(name),
+        "Step 1 (cf. paper Fig. 8): 30 to 5 km/h, torque held, learning over trials",
+        "time, s",
+        &[
+            Panel {
+                y_label: "brake pressure, MPa".into(),
+                lines: pressure,
+            },
+            Panel {
+                y_label: "velocity, km/h".into(),
+                lines: velocity,
+            },
+            Panel {
+                y_label: "velocity error, km/h".into(),
+                lines: error,
+            },
+        ],
+    )?;
+    figs.push((name.into(), "Step 1, trials 1, 10 and 20: brake pressure, velocity against the desired pattern, velocity error".into()));
+
+    if let Some(t) = fel(r, p, "step2", "step2", true) {
+        let name = "fig9_step2";
+        let v =
+            |s: &super::Series| zip(&s.t_s, &s.v_mps.iter().map(|v| v * 3.6).collect::<Vec<_>>());
+        let vd = v_des_kph;
+        let mut baselines = vec![
+            series_line(t, v, "FEL (paper)", 0, false),
+            series_line(t, vd, "desired", 5, true),
+        ];
+        if let Some(f) = fel(r, Mode::Felbrake, "step2", "step2", true) {
+            baselines.push(series_line(f, v, "FEL (felbrake)", 3, false));
+        }
+        for (c, law) in [(1, "feedback only"), (2, "PID")] {
+            if let Some(b) = r.find(Mode::Felbrake, "step2", law).next() {
+                baselines.push(series_line(b, v, law, c, false));
+            }
+        }
+        figure(
+            &dir.join(name),
+            "Step 2 (cf. paper Fig. 9): full stop, clutch out, first trial",
+            "time, s",
+            &[
+                Panel {
+                    y_label: "brake pressure, MPa".into(),
+                    lines: vec![series_line(t, |s| zip(&s.t_s, &s.p_mpa), "FEL", 0, false)],
+                },
+                Panel {
+                    y_label: "velocity, km/h".into(),
+                    lines: baselines,
+                },
+                Panel {
+                    y_label: "current, A".into(),
+                    lines: vec![
+                        series_line(t, |s| zip(&s.t_s, &s.i_ff_a), "I_ff (network)", 2, false),
+                        series_line(t, |s| zip(&s.t_s, &s.i_fb_a), "I_fb (feedback)", 1, false),
+                        series_line(t, |s| zip(&s.t_s, &s.i_cmd_a), "I_cmd", 0, false),
+                    ],
+                },
+            ],
+        )?;
+        figs.push((name.into(), "Step 2: brake pressure; velocity of FEL and the baselines against the pattern; feedforward and feedback currents".into()));
+    }
+
+    let mut panels = Vec::new();
+    for sc in ["gen_20kph_0.2g", "gen_30kph_0.15g"] {
+        if let Some(t) = fel(r, p, "generalisation", sc, false) {
+            panels.push(Panel {
+                y_label: format!("{sc}, km/h"),
+                lines: vec![
+                    series_line(t, v_kph, "velocity", 0, false),
+                    series_line(t, v_des_kph, "desired", 5, true),
+                ],
+            });
+        }
+    }
+    if !panels.is_empty() {
+        let name = "fig10_generalisation";
+        figure(
+            &dir.join(name),
+            "Generalisation, learning off (cf. paper Fig. 10)",
+            "time, s",
+            &panels,
+        )?;
+        figs.push((
+            name.into(),
+            "Generalisation with learning off: 20 km/h at 0.2 G and 30 km/h at 0.15 G".into(),
+        ));
+    }
+
+    let mut panels = Vec::new();
+    for sc in ["downgrade3", "mass_plus200"] {
+        let mut lines = Vec::new();
+        for (c, learning) in [(0, true), (1, false)] {
+            if let Some(t) = fel(r, p, "adaptation", sc, learning) {
+                let lab = format!("learning {}", if learning { "on" } else { "off" });
+                lines.push(series_line(t, v_kph, &lab, c, false));
+            }
+        }
+        if let Some(t) = fel(r, p, "adaptation", sc, true) {
+            lines.push(series_line(t, v_des_kph, "desired", 5, true));
+        }
+        panels.push(Panel {
+            y_label: format!("{sc}, km/h"),
+            lines,
+        });
+    }
+    let name = "fig11_adaptation";
+    figure(
+        &dir.join(name),
+        "Adaptation (cf. paper Fig. 11): learning on against off",
+        "time, s",
+        &panels,
+    )?;
+    figs.push((
+        name.into(),
+        "Adaptation: 3 % downgrade and +200 kg, learning on against off".into(),
+    ));
+
+    let rms: Vec<(f64, f64)> = step1
+        .iter()
+        .map(|t| (f64::from(t.trial), t.metrics.rms_v_error_mps))
+        .collect();
+    let fb: Vec<(f64, f64)> = step1
+        .iter()
+        .map(|t| (f64::from(t.trial), t.metrics.feedback_share))
+        .collect();
+    let name = "fig_learning_curve";
+    figure(
+        &dir.join(name),
+        "Step 1: learning over the trials",
+        "trial",
+        &[
+            Panel {
+                y_label: "RMS velocity error, m/s".into(),
+                lines: vec![Line {
+                    label: "FEL".into(),
+                    points: rms,
+                    color: 0,
+                    dashed: false,
+                }],
+            },
+            Panel {
+                y_label: "feedback share".into(),
+                lines: vec![Line {
+                    label: "FEL".into(),
+                    points: fb,
+                    color: 1,
+                    dashed: false,
+                }],
+            },
+        ],
+    )?;
+    figs.push((
+        name.into(),
+        "Step 1: RMS velocity error and feedback share of the command by trial".into(),
+    ));
+    Ok(figs)
+}
+
+/// Writes `summary.json`, `REPORT.md` and the figures of the paper run.
+pub fn write_paper(
+    r: &PaperResults,
+    dir: &Path,
+    command: &str,
+) -> Result<Vec<Claim>, std::io::Error> {
+    std::fs::create_dir_all(dir)?;
+    let claims = claims(r);
+    let summary = serde_json::json!({ "felbrake_version": env!("CARGO_PKG_VERSION"), "pid_tuning": r.pid, "claims": claims, "trials": r.trials });
+    std::fs::write(
+        dir.join("summary.json"),
+        serde_json::to_string_pretty(&summary).map_err(std::io::Error::other)?,
+    )?;
+    let figs = paper_figures(r, dir).map_err(std::io::Error::other)?;
+
+    let mut md = String::new();
+    let _ = writeln!(md, "# felbrake: the paper's experiments in simulation\n");
+    let _ = writeln!(
+        md,
+        "Ohno et al., *Neural network control for automatic braking control system*, Neural Networks 7(8), 1994, section 3, \
+         reproduced in felbrake's lockstep simulation (the vplant car, the controller every 100 ms, frames as bytes). \
+         Generated by `{command}` (felbrake {}); every number below is in `summary.json`.\n",
+        env!("CARGO_PKG_VERSION")
+    );
+    let _ = writeln!(
+        md,
+        "## The paper's claims and ours\n\n| the paper | ours | agrees |\n|---|---|---|"
+    );
+    for c in &claims {
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} |",
+            c.paper,
+            c.ours,
+            if c.holds { "yes" } else { "**no**" }
+        );
+    }
+    let _ = writeln!(
+        md,
+        "\n## Step 1: learning over the trials (FEL, eta 0.001, weights uniform in [-1, 1])\n"
+    );
+    let _ = writeln!(
+        md,
+        "| trial | RMS v error, m/s | max v error, m/s | feedback share |\n|---|---|---|---|"
+    );
+    for t in r.find(Mode::Paper, "step1", "FEL") {
+        let _ = writeln!(
+            md,
+            "| {} | {:.3} | {:.3} | {:.3} |",
+            t.trial, t.metrics.rms_v_error_mps, t.metrics.max_v_error_mps, t.metrics.feedback_share
+        );
+    }
+    let _ = writeln!(md, "\n## FEL against the baselines\n");
+    let _ = writeln!(
+        md,
+        "Two versions of FEL run the paper's whole sequence: *as in the paper*, the wheel speed taken at face value (it reads 0 below \
+         3 km/h), and with *felbrake's cut-off handling* (a 0 while braking means \"below 3 km/h\": the feedback assumes the pattern is \
+         followed as far as the cut-off allows and learning pauses). The claims above are for the paper's version. \
+         Feedback only is `K_p (V_v - V_d)` with the paper's K_p = 1 A/(m/s). The PID was tuned once, on the nominal car of step 2, \
+         by a grid search over {} gain sets (cost: RMS velocity error + 0.5 |stop error|): K_p = {} A/(m/s), K_i = {} A/m, K_d = {} A/(m/s²); \
+         then left alone on every other car and road. FEL starts generalisation and adaptation from its step-2 weights.\n",
+        r.pid.tried, r.pid.kp, r.pid.ki, r.pid.kd
+    );
+    let _ = writeln!(
+        md,
+        "| scenario | FEL as in the paper: stop error, m \\| RMS, m/s | FEL, felbrake's cut-off handling | feedback only | PID |\n|---|---|---|---|---|"
+    );
+    for sc in [
+        "step1",
+        "step2",
+        "gen_20kph_0.2g",
+        "gen_30kph_0.15g",
+        "mass_plus200",
+        "downgrade3",
+    ] {
+        let pick = |mode: Mode, law: &str, learning: Option<bool>| -> Option<&Trial> {
+            r.trials
+                .iter()
+                .filter(|t| t.mode == mode && t.scenario == sc && t.law.name() == law)
+                .rfind(|t| learning.is_none_or(|l| t.learning == l))
+        };
+        let cell = |t: Option<&Trial>| match t {
+            Some(t) if sc == "step1" => format!("(to 5 km/h) \\| {:.3}", t.metrics.rms_v_error_mps),
+            Some(t) => format!(
+                "{:+.3}{} \\| {:.3}",
+                t.metrics.stop_error_m,
+                if t.metrics.stopped { "" } else { " (moving)" },
+                t.metrics.rms_v_error_mps
+            ),
+            None => "-".into(),
+        };
+        // FEL learns in step 1, 2 and adaptation; generalisation is with learning off.
+        let fel_learning = if sc.starts_with("gen_") {
+            Some(false)
+        } else {
+            Some(true)
+        };
+        let _ = writeln!(
+            md,
+            "| {sc} | {} | {} | {} | {} |",
+            cell(pick(Mode::Paper, "FEL", fel_learning)),
+            cell(pick(Mode::Felbrake, "FEL", fel_learning)),
+            cell(pick(Mode::Felbrake, "feedback only", None)),
+            cell(pick(Mode::Felbrake, "PID", None))
+        );
+    }
+    if let (Some(pp), Some(fb)) = (
+        fel(r, Mode::Paper, "adaptation", "downgrade3", false),
+        fel(r, Mode::Felbrake, "adaptation", "downgrade3", false),
+    ) {
+        let _ = writeln!(
+            md,
+            "\nOn the 3 % downgrade with learning off, FEL as in the paper {} (final speed {:.2} km/h); with felbrake's cut-off handling it {} \
+             (stop error {:+.3} m): below 3 km/h the paper's controller reads the car as stopped, so its feedback releases the brake and \
+             learning lowers the feedforward there; felbrake takes a 0 while braking as \"below the cut-off\" and pauses learning.",
+            if pp.metrics.stopped {
+                "stops"
+            } else {
+                "does not stop"
+            },
+            pp.metrics.final_speed_mps * 3.6,
+            if fb.metrics.stopped {
+                "stops"
+            } else {
+                "does not stop"
+            },
+            fb.metrics.stop_error_m
+        );
+    }
+    let _ = writeln!(
+        md,
+        "\n## Every trial\n\n{TRIAL_HEADER}{}",
+        r.trials
+            .iter()
+            .map(trial_row)
+            .collect::<Vec<_>>()
+            .join("\n")
+    );
+    let _ = writeln!(md, "\n## Figures\n");
+    for (name, caption) in &figs {
+        let _ = writeln!(
+            md,
+            "**{caption}** ([SVG]({name}.svg))\n\n![{caption}]({name}.png)\n"
+        );
+    }
+    let _ = writeln!(
+        md,
+        "## How this differs from the paper\n\n\
+         The car is vplant's model, not the paper's test vehicle: its brake actuator (hysteresis, dead band, 30 ms dead time, lag) \
+         and its mass, drag and rolling resistance are plausible values, not the paper's measurements, so the figures compare in \
+         shape, not in absolute value. The paper shows its results as plots; the \"paper\" column states what its text claims."
+    );
+    std::fs::write(dir.join("REPORT.md"), md)?;
+    Ok(claims)
+}
+
+/// Writes the sweep's `summary.json`, `REPORT.md` and figures.
+pub fn write_sweep(
+    results: &[SweepResult],
+    laws: &[Law],
+    dir: &Path,
+    command: &str,
+) -> Result<(), std::io::Error> {
+    std::fs::create_dir_all(dir)?;
+    #[derive(Serialize)]
+    struct LawStats {
+        law: String,
+        runs: usize,
+        stop_error_abs_m: (f64, f64, f64),
+        overshoot_m: (f64, f64, f64),
+        peak_jerk_mps3: (f64, f64, f64),
+        collisions: usize,
+        not_stopped: usize,
+    }
+    let stats: Vec<LawStats> = laws
+        .iter()
+        .map(|l| {
+            let rs: Vec<&SweepResult> = results
+                .iter()
+                .filter(|r| r.law.name() == l.name())
+                .collect();
+            LawStats {
+                law: l.name().into(),
+                runs: rs.len(),
+                stop_error_abs_m: quantiles(
+                    rs.iter()
+                        .filter(|r| r.metrics.stopped)
+                        .map(|r| r.metrics.stop_error_m.abs())
+                        .collect(),
+                ),
+                overshoot_m: quantiles(
+                    rs.iter()
+                        .map(|r| (-r.metrics.stop_error_m).max(0.0))
+                        .collect(),
+                ),
+                peak_jerk_mps3: quantiles(rs.iter().map(|r| r.metrics.peak_jerk_mps3).collect()),
+                collisions: rs.iter().filter(|r| r.metrics.min_gap_m < 0.0).count(),
+                not_stopped: rs.iter().filter(|r| !r.metrics.stopped).count(),
+            }
+        })
+        .collect();
+    let json = serde_json::json!({ "felbrake_version": env!("CARGO_PKG_VERSION"), "stats": stats, "results": results });
+    std::fs::write(
+        dir.join("summary.json"),
+        serde_json::to_string_pretty(&json).map_err(std::io::Error::other)?,
+    )?;
+
+    let mut lines_err = Vec::new();
+    let mut lines_jerk = Vec::new();
+    for (c, l) in laws.iter().enumerate() {
+        let cdf = |mut xs: Vec<f64>| -> Vec<(f64, f64)> {
+            xs.sort_by(f64::total_cmp);
+            let n = xs.len().max(1) as f64;
+            xs.into_iter()
+                .enumerate()
+                .map(|(k, x)| (x, (k + 1) as f64 / n))
+                .collect()
+        };
+        let rs = results.iter().filter(|r| r.law.name() == l.name());
+        lines_err.push(Line {
+            label: l.name().into(),
+            points: cdf(rs
+                .clone()
+                .map(|r| r.metrics.stop_error_m.abs().min(10.0))
+                .collect()),
+            color: c,
+            dashed: false,
+        });
+        lines_jerk.push(Line {
+            label: l.name().into(),
+            points: cdf(rs.map(|r| r.metrics.peak_jerk_mps3.min(100.0)).collect()),
+            color: c,
+            dashed: false,
+        });
+    }
+    figure(
+        &dir.join("fig_sweep_stop_error"),
+        "Sweep: share of cars with |stop error| at most x (clipped at 10 m)",
+        "|stop error|, m",
+        &[Panel {
+            y_label: "share of runs".into(),
+            lines: lines_err,
+        }],
+    )
+    .map_err(std::io::Error::other)?;
+    figure(
+        &dir.join("fig_sweep_jerk"),
+        "Sweep: share of cars with peak jerk at most x (clipped at 100 m/s³)",
+        "peak jerk, m/s³",
+        &[Panel {
+            y_label: "share of runs".into(),
+            lines: lines_jerk,
+        }],
+    )
+    .map_err(std::io::Error::other)?;
+
+    let mut md = String::new();
+    let n = results.len() / laws.len().max(1);
+    let _ = writeln!(md, "# felbrake: sweep beyond the paper's conditions\n");
+    let _ = writeln!(
+        md,
+        "{n} cars and roads drawn uniformly (seeded) from: grade -6 % to +6 %, added mass 0 to 400 kg, pad friction 0.75 to 1.25 of nominal, \
+         initial speed 10 to 60 km/h, A_max 0.15 to 0.3 G; step 2's full stop, the stop point at 1.3 times the shortest feasible L_s. \
+         FEL starts from its weights after the paper's step 2, learning on; the baselines as in the paper report. \
+         Generated by `{command}` (felbrake {}).\n",
+        env!("CARGO_PKG_VERSION")
+    );
+    let _ = writeln!(
+        md,
+        "| law | runs | \\|stop error\\| p50, m | p95, m | max, m | overshoot p50, m | p95, m | max, m | peak jerk p50, m/s³ | p95 | max | collisions | did not stop |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+    );
+    for s in &stats {
+        let (a, b, c) = s.stop_error_abs_m;
+        let (g, h, i) = s.overshoot_m;
+        let (d, e, f) = s.peak_jerk_mps3;
+        let _ = writeln!(
+            md,
+            "| {} | {} | {a:.3} | {b:.3} | {c:.3} | {g:.3} | {h:.3} | {i:.3} | {d:.2} | {e:.2} | {f:.2} | {} | {} |",
+            s.law, s.runs, s.collisions, s.not_stopped
+        );
+    }
+    let _ = writeln!(
+        md,
+        "\n|stop error| is over the runs that stopped; overshoot (past the target gap) over all runs; a collision is a closest gap \
+         below 0. With the clutch out, a car on a steep upgrade stops short of the target on its own whatever the brake does, which \
+         is most of the large |stop error| figures; overshoot is the figure that matters for safety.\n"
+    );
+    for (name, cap) in [
+        ("fig_sweep_stop_error", "Distribution of |stop error|"),
+        ("fig_sweep_jerk", "Distribution of peak jerk"),
+    ] {
+        let _ = writeln!(
+            md,
+            "**{cap}** ([SVG]({name}.svg))\n\n![{cap}]({name}.png)\n"
+        );
+    }
+    std::fs::write(dir.join("REPORT.md"), md)
+}

@@ -1,0 +1,90 @@
+//! `felbrake experiment paper|sweep`: the command line around
+//! [`felbrake::experiment`].
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use felbrake::experiment::{self, Law, PaperOptions, report};
+use indicatif::{ProgressBar, ProgressStyle};
+
+/// `felbrake experiment ...`.
+#[derive(Debug, clap::Subcommand)]
+pub enum ExperimentCmd {
+    /// The paper's section 3 (step 1, step 2, generalisation, adaptation)
+    /// and the baselines: summary.json, REPORT.md and figures (SVG, PNG).
+    Paper {
+        /// Output directory.
+        #[arg(long, default_value = "experiment-paper")]
+        out: PathBuf,
+        /// Step-1 trials (paper: 20).
+        #[arg(long, default_value_t = 20)]
+        trials: u32,
+        /// Seed of the initial weights.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
+    /// FEL against the baselines over random cars and roads (grade, mass,
+    /// pad friction, speed, A_max), on all cores with a progress bar.
+    Sweep {
+        /// Output directory.
+        #[arg(long, default_value = "experiment-sweep")]
+        out: PathBuf,
+        /// Cars and roads to draw.
+        #[arg(long, default_value_t = 300)]
+        points: usize,
+        /// Seed of the draws.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
+}
+
+fn command_line() -> String {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    format!("felbrake {}", args.join(" "))
+}
+
+/// Runs an experiment command.
+pub fn run(cmd: &ExperimentCmd) -> Result<()> {
+    match cmd {
+        ExperimentCmd::Paper { out, trials, seed } => {
+            let o = PaperOptions {
+                step1_trials: (*trials).max(1),
+                seed: *seed,
+            };
+            let r = experiment::paper(&o, |line| eprintln!("  {line}"))?;
+            let claims = report::write_paper(&r, out, &command_line())
+                .with_context(|| format!("writing {}", out.display()))?;
+            eprintln!("\nthe paper's claims:");
+            for c in &claims {
+                eprintln!(
+                    "  [{}] {}: {}",
+                    if c.holds { "agrees" } else { "DIFFERS" },
+                    c.paper,
+                    c.ours
+                );
+            }
+            eprintln!("\nreport: {}", out.join("REPORT.md").display());
+        }
+        ExperimentCmd::Sweep { out, points, seed } => {
+            eprintln!("the paper's run first, for FEL's step-2 weights and the PID's gains");
+            let r = experiment::paper(&PaperOptions::default(), |_| {})?;
+            let w = r
+                .weights_step2
+                .context("the paper run produced no step-2 weights")?;
+            let laws = [Law::Fel, Law::FeedbackOnly, r.pid.law()];
+            let pts = experiment::sweep_points(*points, *seed);
+            let bar = ProgressBar::new((pts.len() * laws.len()) as u64);
+            bar.set_style(
+                ProgressStyle::with_template("{bar:40} {pos}/{len} runs, {per_sec}, {eta} left")
+                    .unwrap_or_else(|_| ProgressStyle::default_bar()),
+            );
+            let base = vplant::Scenario::builtin("step2")?;
+            let results = experiment::sweep(&base, &pts, &laws, w, || bar.inc(1));
+            bar.finish();
+            report::write_sweep(&results, &laws, out, &command_line())
+                .with_context(|| format!("writing {}", out.display()))?;
+            eprintln!("report: {}", out.join("REPORT.md").display());
+        }
+    }
+    Ok(())
+}

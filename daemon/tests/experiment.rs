@@ -1,0 +1,103 @@
+//! The paper's qualitative claims, checked on a run of its experiments, and
+//! the report and figures written from it.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use felbrake::experiment::{self, Law, Mode, PaperOptions, report};
+
+#[test]
+fn the_papers_claims_hold_and_the_report_is_written() {
+    let r = experiment::paper(&PaperOptions::default(), |_| {}).unwrap();
+    let claims = report::claims(&r);
+    let holds = |start: &str| {
+        let c = claims
+            .iter()
+            .find(|c| c.paper.starts_with(start))
+            .unwrap_or_else(|| panic!("no claim {start}"));
+        assert!(c.holds, "{}: {}", c.paper, c.ours);
+    };
+    holds("Step 1: the velocity error converges");
+    holds("Step 1: the feedback share");
+    holds("Step 2 (full stop, eta 0.005): the first trial completes correctly");
+    holds("3 % downgrade, learning off: the car never stops and creeps");
+    holds("3 % downgrade, learning on: the car stops");
+
+    // The numbers behind them, checked directly too.
+    let step1: Vec<_> = r.find(Mode::Paper, "step1", "FEL").collect();
+    assert_eq!(step1.len(), 20);
+    assert!(step1[19].metrics.rms_v_error_mps < 0.3 * step1[0].metrics.rms_v_error_mps);
+    let creep = r
+        .find(Mode::Paper, "adaptation", "FEL")
+        .find(|t| t.scenario == "downgrade3" && !t.learning)
+        .unwrap();
+    assert!(!creep.metrics.stopped);
+    assert!((2.0..4.0).contains(&(creep.metrics.final_speed_mps * 3.6)));
+    // felbrake's own cut-off handling stops on the downgrade even without learning.
+    let ours = r
+        .find(Mode::Felbrake, "adaptation", "FEL")
+        .find(|t| t.scenario == "downgrade3" && !t.learning)
+        .unwrap();
+    assert!(ours.metrics.stopped && ours.metrics.min_gap_m > 0.0);
+    // The baselines ran on every scenario.
+    for law in ["feedback only", "PID"] {
+        assert_eq!(
+            r.trials.iter().filter(|t| t.law.name() == law).count(),
+            6,
+            "{law}"
+        );
+    }
+
+    let dir = tempfile::tempdir().unwrap();
+    report::write_paper(&r, dir.path(), "test").unwrap();
+    let md = std::fs::read_to_string(dir.path().join("REPORT.md")).unwrap();
+    assert!(md.contains("## The paper's claims and ours"));
+    for fig in [
+        "fig8_step1",
+        "fig9_step2",
+        "fig10_generalisation",
+        "fig11_adaptation",
+        "fig_learning_curve",
+    ] {
+        for ext in ["svg", "png"] {
+            let p = dir.path().join(format!("{fig}.{ext}"));
+            assert!(
+                std::fs::metadata(&p).unwrap().len() > 2000,
+                "{}",
+                p.display()
+            );
+        }
+        assert!(md.contains(&format!("({fig}.png)")));
+    }
+    let png = std::fs::read(dir.path().join("fig8_step1.png")).unwrap();
+    assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n");
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.path().join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["trials"].as_array().unwrap().len(), r.trials.len());
+}
+
+#[test]
+fn a_small_sweep_runs_every_law_on_every_point() {
+    let pts = experiment::sweep_points(6, 3);
+    assert_eq!(pts, experiment::sweep_points(6, 3), "seeded");
+    for p in &pts {
+        assert!((-6.0..=6.0).contains(&p.grade_pct) && (0.15..=0.3).contains(&p.a_max_g));
+    }
+    let r = experiment::paper(
+        &PaperOptions {
+            step1_trials: 3,
+            seed: 1,
+        },
+        |_| {},
+    )
+    .unwrap();
+    let laws = [Law::Fel, Law::FeedbackOnly, r.pid.law()];
+    let n = std::sync::atomic::AtomicUsize::new(0);
+    let base = vplant::Scenario::builtin("step2").unwrap();
+    let res = experiment::sweep(&base, &pts, &laws, r.weights_step2.unwrap(), || {
+        n.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    });
+    assert_eq!(res.len(), 18);
+    assert_eq!(n.into_inner(), 18);
+    let dir = tempfile::tempdir().unwrap();
+    report::write_sweep(&res, &laws, dir.path(), "test").unwrap();
+    assert!(dir.path().join("fig_sweep_stop_error.png").exists());
+}
