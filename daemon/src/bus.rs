@@ -118,6 +118,7 @@ impl SocketBus {
         let (w, s, name) = (Arc::clone(&wanted), Arc::clone(&stop), iface.to_string());
         let thread = std::thread::Builder::new()
             .name("felbrake-reopen".into())
+            .stack_size(128 * 1024)
             .spawn(move || {
                 while !s.load(Ordering::Acquire) {
                     std::thread::sleep(reopen_every);

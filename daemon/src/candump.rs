@@ -173,6 +173,7 @@ pub fn frames_to_mcap(frames: &[BusFrame], source: &str, path: &Path) -> Result<
     let file = std::fs::File::create(path)?;
     let mut w = mcap::WriteOptions::new()
         .compression(Some(mcap::Compression::Zstd))
+        .compression_threads(0)
         .profile("")
         .library(concat!("felbrake ", env!("CARGO_PKG_VERSION"), " convert"))
         .create(BufWriter::new(file))?;

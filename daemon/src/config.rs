@@ -102,7 +102,7 @@ impl Default for LogConfig {
             compression: Compression::Zstd,
             flush_interval_ms: 1000,
             sync_interval_ms: 5000,
-            queue_capacity: 4096,
+            queue_capacity: 2048,
             weights_change: 0.05,
         }
     }

@@ -129,12 +129,15 @@ impl McapFile {
             Compression::Lz4 => Some(mcap::Compression::Lz4),
             Compression::None => None,
         };
+        // Single-threaded compression: zstd's worker threads would each
+        // lock an 8 MiB stack and tens of MiB of buffers under mlockall.
         let mut writer = mcap::WriteOptions::new()
             .compression(compression)
+            .compression_threads(0)
             .profile("")
             .library(concat!("felbrake ", env!("CARGO_PKG_VERSION")))
-            .chunk_size(Some(256 * 1024))
-            .create(BufWriter::with_capacity(256 * 1024, file))?;
+            .chunk_size(Some(128 * 1024))
+            .create(BufWriter::with_capacity(64 * 1024, file))?;
         let no_meta = BTreeMap::new();
         let s_cycle =
             writer.add_schema("felbrake.Cycle", "jsonschema", &schema_of::<CycleJson>())?;
@@ -463,6 +466,8 @@ impl Logger {
         let stop2 = Arc::clone(&stop);
         let thread = std::thread::Builder::new()
             .name("felbrake-log".into())
+            // Locked under mlockall: no more than it needs.
+            .stack_size(512 * 1024)
             .spawn(move || {
                 let mut last_flush = Instant::now();
                 let mut last_sync = Instant::now();

@@ -1,8 +1,33 @@
 //! Latency statistics without allocation in the loop: a fixed histogram of
-//! 1 µs buckets up to 100 ms (and one overflow bucket), exact min and max.
+//! 1 µs buckets up to 10 ms, then 100 µs buckets up to 1 s (and one
+//! overflow bucket), exact min and max. 80 KB, locked in memory with the
+//! rest, so small matters.
 
-/// Buckets of 1 µs up to this many µs.
-const BUCKETS: usize = 100_000;
+/// 1 µs buckets below this, ns.
+const FINE_NS: i64 = 10_000_000;
+const FINE: usize = 10_000;
+/// 100 µs buckets from `FINE_NS` to 1 s.
+const COARSE_NS: i64 = 100_000;
+const COARSE: usize = 9_900;
+const BUCKETS: usize = FINE + COARSE;
+
+fn bucket(ns: i64) -> usize {
+    let ns = ns.max(0);
+    if ns < FINE_NS {
+        (ns / 1000) as usize
+    } else {
+        FINE + ((ns - FINE_NS) / COARSE_NS) as usize
+    }
+}
+
+/// The upper edge of a bucket, ns.
+fn upper_edge(b: usize) -> i64 {
+    if b < FINE {
+        (b as i64 + 1) * 1000
+    } else {
+        FINE_NS + ((b - FINE) as i64 + 1) * COARSE_NS
+    }
+}
 
 /// A distribution of durations, ns.
 #[derive(Debug, Clone)]
@@ -59,8 +84,7 @@ impl Histogram {
         self.min_ns = self.min_ns.min(ns);
         self.max_ns = self.max_ns.max(ns);
         self.sum_ns += i128::from(ns);
-        let us = (ns.max(0) / 1000) as usize;
-        match self.counts.get_mut(us) {
+        match self.counts.get_mut(bucket(ns)) {
             Some(c) => *c = c.saturating_add(1),
             None => self.overflow += 1,
         }
@@ -69,11 +93,11 @@ impl Histogram {
     fn quantile(&self, q: f64) -> i64 {
         let rank = ((self.n as f64) * q).ceil().max(1.0) as u64;
         let mut seen = 0u64;
-        for (us, &c) in self.counts.iter().enumerate() {
+        for (b, &c) in self.counts.iter().enumerate() {
             seen += u64::from(c);
             if seen >= rank {
                 // The bucket's upper edge, but never past the true maximum.
-                return ((us as i64 + 1) * 1000).min(self.max_ns);
+                return upper_edge(b).min(self.max_ns);
             }
         }
         self.max_ns
@@ -132,6 +156,20 @@ mod tests {
         assert_eq!(p.p999_ns, 999_000);
         h.record(5_000_000_000);
         assert_eq!(h.percentiles().max_ns, 5_000_000_000);
+        // Past 10 ms the buckets are 100 µs wide.
+        let mut h = Histogram::new();
+        for k in 0..100i64 {
+            h.record(20_000_000 + k * 1000);
+        }
+        h.record(35_050_000);
+        let p = h.percentiles();
+        // One bucket, 20.0 to 20.1 ms: its upper edge (20.1 ms) for p50 and
+        // p99; the lone 35.05 ms sample is the 35.1 ms bucket, capped at the max.
+        assert_eq!(p.p50_ns, 20_100_000);
+        assert_eq!(p.p99_ns, 20_100_000);
+        assert_eq!(p.p999_ns, 35_050_000);
+        assert_eq!(bucket(999_999_999), BUCKETS - 1);
+        assert!(upper_edge(BUCKETS - 1) >= 1_000_000_000);
         assert_eq!(Histogram::new().percentiles(), Percentiles::default());
     }
 }
