@@ -24,6 +24,10 @@ pub struct LoopConfig {
     pub cpu: Option<usize>,
     /// Frames read per cycle at most, so that a flood cannot stall the loop.
     pub max_frames_per_cycle: usize,
+    /// Hold the CPUs' wake-up latency at or below this, µs, through
+    /// /dev/cpu_dma_latency while running (-1: leave the idle states alone).
+    /// Deep idle states cost the loop's wake-up up to milliseconds.
+    pub cpu_dma_latency_us: i32,
 }
 
 impl Default for LoopConfig {
@@ -35,6 +39,7 @@ impl Default for LoopConfig {
             allow_non_realtime: false,
             cpu: None,
             max_frames_per_cycle: 512,
+            cpu_dma_latency_us: 0,
         }
     }
 }
@@ -223,6 +228,13 @@ impl Config {
                 "loop.priority",
                 l.priority,
                 "must be a SCHED_FIFO priority, 1..99",
+            ));
+        }
+        if l.cpu_dma_latency_us < -1 {
+            errors.push(err(
+                "loop.cpu_dma_latency_us",
+                l.cpu_dma_latency_us,
+                "must be -1 (leave alone) or 0 and above",
             ));
         }
         if !(1..=65_536).contains(&l.max_frames_per_cycle) {

@@ -201,9 +201,10 @@ fn print_report(r: &RunReport) {
         }
     );
     eprintln!(
-        "  real time: SCHED_FIFO {}, memory locked {}",
+        "  real time: SCHED_FIFO {}, memory locked {}; peak RSS {:.1} MiB",
         if r.fifo { "yes" } else { "NO" },
-        if r.memory_locked { "yes" } else { "NO" }
+        if r.memory_locked { "yes" } else { "NO" },
+        r.peak_rss_kib as f64 / 1024.0
     );
     eprintln!("  wake-up latency: {}", c.wake_latency);
     eprintln!("  compute time:    {}", c.compute);

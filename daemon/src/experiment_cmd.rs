@@ -23,6 +23,15 @@ pub enum ExperimentCmd {
         #[arg(long, default_value_t = 1)]
         seed: u64,
     },
+    /// The fault-injection matrix: step 2 with one fault at a time (frame
+    /// loss, delay, corruption, stuck counters, NaN, radar dropouts and
+    /// jumps, the driver's pedals, a failing actuator, a diverging network)
+    /// and non-finite inputs; writes summary.json and REPORT.md.
+    Faults {
+        /// Output directory.
+        #[arg(long, default_value = "experiment-faults")]
+        out: PathBuf,
+    },
     /// FEL against the baselines over random cars and roads (grade, mass,
     /// pad friction, speed, A_max), on all cores with a progress bar.
     Sweep {
@@ -64,6 +73,17 @@ pub fn run(cmd: &ExperimentCmd) -> Result<()> {
                 );
             }
             eprintln!("\nreport: {}", out.join("REPORT.md").display());
+        }
+        ExperimentCmd::Faults { out } => {
+            let r = experiment::paper(&PaperOptions::default(), |_| {})?;
+            let w1 = r
+                .weights_step1
+                .context("the paper run produced no step-1 weights")?;
+            let rows = experiment::faults::matrix(w1, |l| eprintln!("  {l}"))?;
+            let inputs = experiment::faults::bad_inputs(w1);
+            experiment::faults::write(&rows, &inputs, out, &command_line())
+                .with_context(|| format!("writing {}", out.display()))?;
+            eprintln!("report: {}", out.join("REPORT.md").display());
         }
         ExperimentCmd::Sweep { out, points, seed } => {
             eprintln!("the paper's run first, for FEL's step-2 weights and the PID's gains");

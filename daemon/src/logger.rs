@@ -24,8 +24,8 @@ use serde::Serialize;
 
 use crate::config::Compression;
 use crate::record::{
-    CycleJson, Event, FrameJson, LogJson, Record, Timestamp, WeightsJson, schema_of, topic,
-    verdict_name,
+    CycleJson, Event, FrameJson, LogJson, Record, Timestamp, WeightsJson, WeightsReason, schema_of,
+    topic, verdict_name,
 };
 
 /// Log levels of `foxglove.Log`.
@@ -59,6 +59,9 @@ pub struct LoggerOptions {
     pub wall_minus_mono_ns: i128,
     /// One file named `<prefix>.mcap`, never rotated (replays, conversions).
     pub single_file: bool,
+    /// Save the weights here (atomically) whenever they changed materially,
+    /// so that a crash loses at most that much learning.
+    pub weights_path: Option<PathBuf>,
 }
 
 /// What the logger did.
@@ -370,6 +373,13 @@ impl State {
                     *t,
                     &WeightsJson::new(*t, *reason, *updates, params),
                 );
+                if *reason == WeightsReason::Changed
+                    && let Some(p) = &self.o.weights_path
+                    && let Err(e) =
+                        crate::weights::save(p, &controller::Network::from_params(params))
+                {
+                    tracing::error!(file = %p.display(), error = %e, "saving the weights failed");
+                }
             }
             Record::Event(t, e) => {
                 let (lvl, message) = event_text(e);

@@ -1,12 +1,18 @@
 //! Reading felbrake's MCAP logs back: for the tests, `felbrake replay` and
 //! the reports. Tolerant of a file cut short (killed mid-write): everything
 //! up to the last whole record is returned, with where and why it ended.
+//!
+//! The reader walks the MCAP records itself rather than through the mcap
+//! crate's reader, because that one trusts length fields inside records
+//! (a fuzzed file made it ask for gigabytes): here every length is checked
+//! against the bytes that are there before anything is allocated, a chunk
+//! decompresses to at most its declared size (itself bounded), and a chunk
+//! whose CRC does not match ends the file. Only the data section is read;
+//! the summary repeats it.
 
 use std::collections::BTreeMap;
+use std::io::Read;
 use std::path::Path;
-
-use mcap::read::{ChunkFlattener, Options};
-use mcap::records::Record as McapRecord;
 
 /// Why a log could not be read at all.
 #[derive(Debug, thiserror::Error)]
@@ -65,8 +71,138 @@ pub struct LogFile {
     /// Messages in file order.
     pub messages: Vec<LogMessage>,
     /// Where the file ended early, when it did: the error after the last
-    /// whole record, with the byte count read. None: read to its end.
+    /// whole record. None: read to its end.
     pub truncated: Option<String>,
+}
+
+/// The MCAP magic bytes.
+pub const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
+
+/// A chunk larger than this, decompressed, is refused (felbrake writes
+/// 128 KiB chunks).
+pub const MAX_CHUNK_BYTES: u64 = 256 << 20;
+
+mod op {
+    pub const HEADER: u8 = 0x01;
+    pub const FOOTER: u8 = 0x02;
+    pub const SCHEMA: u8 = 0x03;
+    pub const CHANNEL: u8 = 0x04;
+    pub const MESSAGE: u8 = 0x05;
+    pub const CHUNK: u8 = 0x06;
+    pub const METADATA: u8 = 0x0C;
+    pub const DATA_END: u8 = 0x0F;
+}
+
+/// A bounds-checked cursor over one record's body.
+struct Body<'a>(&'a [u8]);
+
+impl<'a> Body<'a> {
+    fn take(&mut self, n: usize) -> Result<&'a [u8], String> {
+        if n > self.0.len() {
+            return Err(format!(
+                "a field of {n} bytes where {} remain",
+                self.0.len()
+            ));
+        }
+        let (a, b) = self.0.split_at(n);
+        self.0 = b;
+        Ok(a)
+    }
+    fn u16(&mut self) -> Result<u16, String> {
+        let b = self.take(2)?;
+        Ok(u16::from_le_bytes([b[0], b[1]]))
+    }
+    fn u32(&mut self) -> Result<u32, String> {
+        let b = self.take(4)?;
+        Ok(u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+    }
+    fn u64(&mut self) -> Result<u64, String> {
+        let b = self.take(8)?;
+        let mut a = [0u8; 8];
+        a.copy_from_slice(b);
+        Ok(u64::from_le_bytes(a))
+    }
+    fn bytes32(&mut self) -> Result<&'a [u8], String> {
+        let n = self.u32()? as usize;
+        self.take(n)
+    }
+    fn string(&mut self) -> Result<String, String> {
+        let b = self.bytes32()?;
+        String::from_utf8(b.to_vec()).map_err(|_| "a string that is not UTF-8".to_string())
+    }
+    fn map(&mut self) -> Result<BTreeMap<String, String>, String> {
+        let mut inner = Body(self.bytes32()?);
+        let mut m = BTreeMap::new();
+        while !inner.0.is_empty() {
+            let k = inner.string()?;
+            let v = inner.string()?;
+            m.insert(k, v);
+        }
+        Ok(m)
+    }
+    fn rest(&mut self) -> &'a [u8] {
+        std::mem::take(&mut self.0)
+    }
+}
+
+/// Splits `buf` into records; returns them and, when the buffer ends in
+/// the middle of one, why.
+fn records(buf: &[u8]) -> (Vec<(u8, &[u8])>, Option<String>) {
+    let mut out = Vec::new();
+    let mut rest = buf;
+    let mut at = 0usize;
+    while !rest.is_empty() {
+        if rest.len() < 9 {
+            return (out, Some(format!("a record header cut short at byte {at}")));
+        }
+        let opcode = rest[0];
+        let mut l = [0u8; 8];
+        l.copy_from_slice(&rest[1..9]);
+        let len = u64::from_le_bytes(l);
+        if len > (rest.len() - 9) as u64 {
+            return (
+                out,
+                Some(format!(
+                    "record 0x{opcode:02X} at byte {at} needs {len} bytes, {} remain",
+                    rest.len() - 9
+                )),
+            );
+        }
+        let len = len as usize;
+        out.push((opcode, &rest[9..9 + len]));
+        rest = &rest[9 + len..];
+        at += 9 + len;
+    }
+    (out, None)
+}
+
+fn decompress(compression: &str, data: &[u8], size: u64) -> Result<Vec<u8>, String> {
+    if size > MAX_CHUNK_BYTES {
+        return Err(format!(
+            "a chunk of {size} bytes (at most {MAX_CHUNK_BYTES})"
+        ));
+    }
+    let out = match compression {
+        "" => data.to_vec(),
+        "zstd" => zstd::bulk::decompress(data, size as usize).map_err(|e| format!("zstd: {e}"))?,
+        "lz4" => {
+            let mut d = lz4::Decoder::new(data).map_err(|e| format!("lz4: {e}"))?;
+            let mut v = Vec::new();
+            (&mut d)
+                .take(size + 1)
+                .read_to_end(&mut v)
+                .map_err(|e| format!("lz4: {e}"))?;
+            v
+        }
+        other => return Err(format!("compression {other:?} is not known")),
+    };
+    if out.len() as u64 != size {
+        return Err(format!(
+            "a chunk of {} bytes where its header says {size}",
+            out.len()
+        ));
+    }
+    Ok(out)
 }
 
 impl LogFile {
@@ -81,71 +217,143 @@ impl LogFile {
 
     /// Reads the bytes of a file.
     pub fn read(bytes: &[u8]) -> Result<Self, LogReadError> {
-        if !bytes.starts_with(mcap::MAGIC) {
+        if !bytes.starts_with(MAGIC) {
             return Err(LogReadError::NotMcap);
         }
         let mut out = Self::default();
         let mut schemas: BTreeMap<u16, (String, String, Vec<u8>)> = BTreeMap::new();
-        let reader = ChunkFlattener::new_with_options(
-            bytes,
-            Options::IgnoreEndMagic | Options::ValidateChunkCrcs,
-        )
-        .map_err(|e| LogReadError::Broken(e.to_string()))?;
-        let mut ended_cleanly = false;
-        for r in reader {
-            let r = match r {
-                Ok(r) => r,
-                Err(e) => {
-                    out.truncated = Some(format!(
-                        "{e}, after {} messages{}",
-                        out.messages.len(),
-                        out.messages
-                            .last()
-                            .map(|m| format!(" (last at log time {} ns)", m.log_time_ns))
-                            .unwrap_or_default()
-                    ));
+        let (recs, cut) = records(&bytes[MAGIC.len()..]);
+        let mut ended = false;
+        let mut trouble = None;
+        'outer: for (opcode, body) in recs {
+            match opcode {
+                op::CHUNK => {
+                    let inner = (|| {
+                        let mut b = Body(body);
+                        let (_start, _end) = (b.u64()?, b.u64()?);
+                        let size = b.u64()?;
+                        let crc = b.u32()?;
+                        let compression = b.string()?;
+                        let n = b.u64()?;
+                        let n = usize::try_from(n).map_err(|_| "a chunk too long".to_string())?;
+                        let data = b.take(n)?;
+                        let raw = decompress(&compression, data, size)?;
+                        if crc != 0 && crc32fast::hash(&raw) != crc {
+                            return Err("a chunk whose CRC does not match".to_string());
+                        }
+                        Ok(raw)
+                    })();
+                    match inner {
+                        Ok(raw) => {
+                            let (inner_recs, inner_cut) = records(&raw);
+                            if let Some(c) = inner_cut {
+                                trouble = Some(format!("inside a chunk, {c}"));
+                                break 'outer;
+                            }
+                            for (o, b) in inner_recs {
+                                if let Err(e) = out.record(o, b, &mut schemas) {
+                                    trouble = Some(e);
+                                    break 'outer;
+                                }
+                            }
+                        }
+                        Err(e) => {
+                            trouble = Some(e);
+                            break 'outer;
+                        }
+                    }
+                }
+                op::DATA_END | op::FOOTER => {
+                    ended = true;
                     break;
                 }
-            };
-            match r {
-                McapRecord::Header(h) => out.library = h.library,
-                McapRecord::Schema { header, data } => {
-                    schemas.insert(header.id, (header.name, header.encoding, data.into_owned()));
+                o => {
+                    if let Err(e) = out.record(o, body, &mut schemas) {
+                        trouble = Some(e);
+                        break;
+                    }
                 }
-                McapRecord::Channel(c) => {
-                    let (name, enc, schema) =
-                        schemas.get(&c.schema_id).cloned().unwrap_or_default();
-                    out.channels.insert(
-                        c.id,
-                        ChannelInfo {
-                            topic: c.topic,
-                            message_encoding: c.message_encoding,
-                            schema_name: name,
-                            schema_encoding: enc,
-                            schema,
-                        },
-                    );
-                }
-                McapRecord::Message { header, data } => out.messages.push(LogMessage {
-                    channel_id: header.channel_id,
-                    log_time_ns: header.log_time,
-                    data: data.into_owned(),
-                }),
-                McapRecord::Metadata(m) => out.metadata.push((m.name, m.metadata)),
-                McapRecord::DataEnd(_) | McapRecord::Footer(_) => ended_cleanly = true,
-                _ => {}
             }
         }
-        if out.truncated.is_none() && !ended_cleanly {
-            out.truncated = Some(format!(
-                "the file ends without its summary, after {} messages",
-                out.messages.len()
-            ));
-        }
+        let n = out.messages.len();
+        let last = out
+            .messages
+            .last()
+            .map(|m| format!(" (last at log time {} ns)", m.log_time_ns))
+            .unwrap_or_default();
+        out.truncated = match (trouble, cut, ended) {
+            (Some(t), _, _) => Some(format!("{t}, after {n} messages{last}")),
+            (None, _, true) => None,
+            (None, Some(c), false) => Some(format!("{c}, after {n} messages{last}")),
+            (None, None, false) => Some(format!(
+                "the file ends without its summary, after {n} messages{last}"
+            )),
+        };
         if out.channels.is_empty() && out.messages.is_empty() && out.truncated.is_some() {
             return Err(LogReadError::Broken(out.truncated.unwrap_or_default()));
         }
         Ok(out)
+    }
+
+    fn record(
+        &mut self,
+        opcode: u8,
+        body: &[u8],
+        schemas: &mut BTreeMap<u16, (String, String, Vec<u8>)>,
+    ) -> Result<(), String> {
+        let mut b = Body(body);
+        let what = |e: String| format!("record 0x{opcode:02X}: {e}");
+        match opcode {
+            op::HEADER => {
+                let _profile = b.string().map_err(what)?;
+                self.library = b.string().map_err(what)?;
+            }
+            op::SCHEMA => {
+                let id = b.u16().map_err(what)?;
+                let name = b.string().map_err(what)?;
+                let encoding = b.string().map_err(what)?;
+                let data = b.bytes32().map_err(what)?.to_vec();
+                schemas.insert(id, (name, encoding, data));
+            }
+            op::CHANNEL => {
+                let id = b.u16().map_err(what)?;
+                let schema_id = b.u16().map_err(what)?;
+                let topic = b.string().map_err(what)?;
+                let message_encoding = b.string().map_err(what)?;
+                let _meta = b.map().map_err(what)?;
+                let (schema_name, schema_encoding, schema) =
+                    schemas.get(&schema_id).cloned().unwrap_or_default();
+                self.channels.insert(
+                    id,
+                    ChannelInfo {
+                        topic,
+                        message_encoding,
+                        schema_name,
+                        schema_encoding,
+                        schema,
+                    },
+                );
+            }
+            op::MESSAGE => {
+                let channel_id = b.u16().map_err(what)?;
+                let _sequence = b.u32().map_err(what)?;
+                let log_time_ns = b.u64().map_err(what)?;
+                let _publish = b.u64().map_err(what)?;
+                self.messages.push(LogMessage {
+                    channel_id,
+                    log_time_ns,
+                    data: b.rest().to_vec(),
+                });
+            }
+            op::METADATA => {
+                let name = b.string().map_err(what)?;
+                let m = b.map().map_err(what)?;
+                self.metadata.push((name, m));
+            }
+            // Message indexes, attachments and the rest: not needed here.
+            _ => {}
+        }
+        Ok(())
     }
 
     /// The channel ID of a topic.

@@ -104,6 +104,28 @@ pub fn pin_to_cpu(cpu: usize) -> Result<(), RtError> {
     Ok(())
 }
 
+/// A request that the CPUs stay out of deep idle states, held while the
+/// value is alive (the kernel's PM QoS interface, /dev/cpu_dma_latency).
+/// Waking from a deep C-state costs the loop tens to hundreds of
+/// microseconds; cyclictest makes the same request.
+#[derive(Debug)]
+pub struct DmaLatency(#[allow(dead_code)] std::fs::File);
+
+/// Asks for a CPU wake-up latency of at most `us` microseconds.
+pub fn hold_cpu_dma_latency(us: u32) -> Result<DmaLatency, std::io::Error> {
+    use std::io::Write;
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .open("/dev/cpu_dma_latency")?;
+    f.write_all(&(us as i32).to_ne_bytes())?;
+    Ok(DmaLatency(f))
+}
+
+/// How to let an unprivileged felbrake hold /dev/cpu_dma_latency.
+pub const HOW_TO_GRANT_DMA_LATENCY: &str = "/dev/cpu_dma_latency is root's: install \
+    systemd/60-felbrake.rules (udev: group felbrake may write it), or set \
+    loop.cpu_dma_latency_us = -1 to leave the CPU idle states alone";
+
 /// Touches `bytes` of stack so that the pages exist (and, after mlockall,
 /// stay resident) before the loop needs them.
 #[inline(never)]

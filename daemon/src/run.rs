@@ -90,6 +90,20 @@ pub struct RunReport {
     pub weights_source: String,
     /// The weights were saved at the end.
     pub weights_saved: bool,
+    /// Peak resident memory of the process, KiB (getrusage ru_maxrss).
+    pub peak_rss_kib: u64,
+}
+
+/// Peak resident memory of this process so far, KiB.
+pub fn peak_rss_kib() -> u64 {
+    // SAFETY: getrusage fills the struct it is given, nothing else.
+    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
+    // SAFETY: as above; RUSAGE_SELF is always valid.
+    if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut u) } == 0 {
+        u.ru_maxrss.max(0) as u64
+    } else {
+        0
+    }
 }
 
 fn utc_stamp(wall_ns: u64) -> String {
@@ -204,6 +218,7 @@ pub fn run(
             metadata: vec![("felbrake.config".to_string(), meta)],
             wall_minus_mono_ns: wall_minus_mono,
             single_file: false,
+            weights_path: Some(cfg.paths.weights.clone()),
         };
         let (logger, text) = Logger::spawn(lo, rx).map_err(|source| RunError::Log {
             dir: cfg.log.dir.display().to_string(),
@@ -248,6 +263,32 @@ pub fn run(
             }
         }
     }
+
+    // Shallow CPU idle states while the loop runs (real time only).
+    let on_real_time = !matches!(
+        bus,
+        BusChoice::Sim {
+            realtime: false,
+            ..
+        }
+    );
+    let us = cfg.control_loop.cpu_dma_latency_us;
+    let _dma = if on_real_time && us >= 0 {
+        match rt::hold_cpu_dma_latency(us.unsigned_abs()) {
+            Ok(h) => Some(h),
+            Err(e) => {
+                let msg = format!(
+                    "cannot hold /dev/cpu_dma_latency at {us} µs ({e}): wake-ups from deep idle states will be late; {}",
+                    rt::HOW_TO_GRANT_DMA_LATENCY
+                );
+                tracing::warn!("{msg}");
+                say(level::WARNING, &msg);
+                None
+            }
+        }
+    } else {
+        None
+    };
 
     let result = match bus {
         BusChoice::Socket => {
@@ -295,17 +336,6 @@ pub fn run(
         tracing::warn!("{note}");
         say(level::WARNING, &note);
     }
-    let weights_saved = match weights::save(&cfg.paths.weights, node.controller().network()) {
-        Ok(()) => true,
-        Err(e) => {
-            tracing::error!("saving the weights to {}: {e}", cfg.paths.weights.display());
-            say(
-                level::ERROR,
-                &format!("saving the weights to {}: {e}", cfg.paths.weights.display()),
-            );
-            false
-        }
-    };
     say(
         level::INFO,
         &format!(
@@ -314,13 +344,24 @@ pub fn run(
         ),
     );
     drop(text);
+    // The logger first: it also saves the weights as they change, and an
+    // older snapshot of its must not land after the final one.
+    let log = logger.map(Logger::finish);
+    let weights_saved = match weights::save(&cfg.paths.weights, node.controller().network()) {
+        Ok(()) => true,
+        Err(e) => {
+            tracing::error!("saving the weights to {}: {e}", cfg.paths.weights.display());
+            false
+        }
+    };
     Ok(RunReport {
         control,
-        log: logger.map(Logger::finish),
+        log,
         fifo,
         memory_locked,
         weights_source,
         weights_saved,
+        peak_rss_kib: peak_rss_kib(),
     })
 }
 

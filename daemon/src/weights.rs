@@ -30,6 +30,7 @@ impl Loaded {
 
 /// Loads the weights file, or initialises from `seed`.
 pub fn load(path: &Path, seed: u64) -> Loaded {
+    remove_stale_temporaries(path);
     match std::fs::read(path) {
         Ok(bytes) => {
             let parsed = std::str::from_utf8(&bytes)
@@ -47,6 +48,28 @@ pub fn load(path: &Path, seed: u64) -> Loaded {
     }
 }
 
+/// Temporary files of saves that a crash cut short (`.NAME.tmp.PID`): never
+/// the valid copy, which is `path` itself, so they go at start-up.
+fn remove_stale_temporaries(path: &Path) {
+    let (Some(dir), Some(name)) = (path.parent(), path.file_name()) else {
+        return;
+    };
+    let dir = if dir.as_os_str().is_empty() {
+        Path::new(".")
+    } else {
+        dir
+    };
+    let prefix = format!(".{}.tmp.", name.to_string_lossy());
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
+    for e in entries.flatten() {
+        if e.file_name().to_string_lossy().starts_with(&prefix) {
+            let _ = std::fs::remove_file(e.path());
+        }
+    }
+}
+
 /// Saves the weights atomically.
 pub fn save(path: &Path, net: &Network) -> std::io::Result<()> {
     let dir = path
@@ -58,7 +81,11 @@ pub fn save(path: &Path, net: &Network) -> std::io::Result<()> {
         .file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_default();
-    let tmp = dir.join(format!(".{name}.tmp.{}", std::process::id()));
+    // Unique per save: the logger thread saves as the weights change while
+    // the main thread saves at shutdown.
+    static SAVES: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let n = SAVES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let tmp = dir.join(format!(".{name}.tmp.{}.{n}", std::process::id()));
     let result = (|| {
         let mut f = std::fs::File::create(&tmp)?;
         f.write_all(net.to_json().as_bytes())?;

@@ -293,6 +293,14 @@ impl VehicleEcu {
                 .then_some((truth.gap_m, truth.v_lead_mps - truth.v_mps));
             let mut r = self.sensors.radar(lead);
             r.valid &= !dropout(LeadObject::ID);
+            let jump: f64 = faults
+                .iter()
+                .filter(|f| f.kind == FaultKind::RadarJump && f.active(t_s))
+                .map(|f| f.offset_m)
+                .sum();
+            if r.valid && jump != 0.0 {
+                r.dist_m = (r.dist_m + jump).clamp(0.0, 250.0);
+            }
             if let Ok(m) = LeadObject::new(r.valid, r.dist_m, r.v_rel_mps) {
                 send(self.lead_tx.finish(m, faults, t_s, now));
             }

@@ -60,6 +60,8 @@ struct PlantSummary {
     motion: MotionSummary,
     brake_unit: BrakeUnitStats,
     commands_rejected: u64,
+    /// Peak resident memory of vplant, KiB.
+    peak_rss_kib: u64,
     frames_sent: u64,
     send_errors: u64,
     receive_errors: u64,
@@ -71,6 +73,17 @@ fn load_scenario(s: &str) -> Result<Scenario> {
         return Scenario::from_toml(&text).with_context(|| format!("scenario {s}"));
     }
     Ok(Scenario::builtin(s)?)
+}
+
+fn peak_rss_kib() -> u64 {
+    // SAFETY: getrusage fills the struct it is given, nothing else.
+    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
+    // SAFETY: as above; RUSAGE_SELF is always valid.
+    if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut u) } == 0 {
+        u.ru_maxrss.max(0) as u64
+    } else {
+        0
+    }
 }
 
 fn monotonic_ns() -> u64 {
@@ -172,6 +185,7 @@ async fn main() -> Result<()> {
         motion: metrics.summary(),
         brake_unit: bu,
         commands_rejected: bu.rx.rejected(),
+        peak_rss_kib: peak_rss_kib(),
         frames_sent: sent,
         send_errors,
         receive_errors,

@@ -106,6 +106,9 @@ pub enum FaultKind {
     Nan,
     /// The brake actuator builds only `efficiency` of its pressure.
     ActuatorFailure,
+    /// The radar's distance jumps by `offset_m` (a ghost target, a lost
+    /// track re-acquired on another object).
+    RadarJump,
 }
 
 /// One fault, active from `from_s` to `to_s`.
@@ -133,6 +136,9 @@ pub struct FaultSpec {
     /// Remaining actuator efficiency, 0..1.
     #[serde(default)]
     pub efficiency: f64,
+    /// Radar distance offset of `radar_jump`, m.
+    #[serde(default)]
+    pub offset_m: f64,
 }
 
 fn forever() -> f64 {

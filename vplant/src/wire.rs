@@ -156,6 +156,7 @@ mod tests {
             probability: p,
             delay_ms: 20.0,
             efficiency: 0.0,
+            offset_m: 0.0,
         };
         let mut all = WireFaults::new(&[spec(FaultKind::FrameLoss, 1.0)], Rng::new(1, 9));
         let f = Frame::new(0x1A0, &[0; 8], 0);

@@ -11,6 +11,7 @@
 //!   drawn at random (seeded), all cores, every law on every car;
 //! - [`report`] writes `summary.json` and `REPORT.md`, [`plot`] the figures.
 
+pub mod faults;
 pub mod plot;
 pub mod report;
 
@@ -362,6 +363,9 @@ pub struct PaperResults {
     pub trials: Vec<Trial>,
     /// The PID baseline's gains.
     pub pid: PidTuning,
+    /// The weights after step 1 (felbrake's cut-off handling).
+    #[serde(skip)]
+    pub weights_step1: Option<Network>,
     /// The weights after step 2 (the start of generalisation and adaptation).
     #[serde(skip)]
     pub weights_step2: Option<Network>,
@@ -392,7 +396,7 @@ fn fel_sequence(
     o: &PaperOptions,
     trials: &mut Vec<Trial>,
     progress: &mut impl FnMut(&str),
-) -> Result<Network, ScenarioError> {
+) -> Result<(Network, Network), ScenarioError> {
     let m = mode.name();
     // 1. Step 1: weights uniform in [-1, 1], eta 0.001, 20 trials.
     let step1 = mode.apply(builtin("step1")?);
@@ -413,6 +417,7 @@ fn fel_sequence(
         trials.push(t);
         net = *c.network();
     }
+    let w1 = net;
     // 2. Step 2: from the step-1 weights, eta 0.005, the first trial.
     let step2 = mode.apply(builtin("step2")?);
     let (t, c) = run_trial(
@@ -462,7 +467,7 @@ fn fel_sequence(
         ));
         trials.push(t);
     }
-    Ok(w2)
+    Ok((w1, w2))
 }
 
 /// Runs the paper's experiments (FEL as in the paper, and with felbrake's
@@ -474,7 +479,7 @@ pub fn paper(
 ) -> Result<PaperResults, ScenarioError> {
     let mut trials = Vec::new();
     fel_sequence(Mode::Paper, o, &mut trials, &mut progress)?;
-    let w2 = fel_sequence(Mode::Felbrake, o, &mut trials, &mut progress)?;
+    let (w1, w2) = fel_sequence(Mode::Felbrake, o, &mut trials, &mut progress)?;
 
     // The PID baseline, tuned once on the nominal car (step 2).
     let step2 = builtin("step2")?;
@@ -515,6 +520,7 @@ pub fn paper(
     Ok(PaperResults {
         trials,
         pid,
+        weights_step1: Some(w1),
         weights_step2: Some(w2),
     })
 }

@@ -1,0 +1,514 @@
+//! The safety envelope under injected faults: the lockstep simulation of
+//! step 2 (FEL with its step-1 weights, felbrake's cut-off handling) with
+//! one fault at a time, on the wire, in the sensors, at the driver, in the
+//! actuator or in the network; and the controller alone fed non-finite
+//! and absurd inputs. For each: the state the controller reaches and in how
+//! many cycles, what it commands, and whether the car stops short of the
+//! lead vehicle.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use controller::{Controller, CtrlState, DriverInputs, FaultCode, Inputs, LeadInput, Network};
+use serde::Serialize;
+use vplant::scenario::{DriverEvent, FaultKind, FaultSpec, MessageName};
+use vplant::{CycleRecord, Lockstep, Observer, Scenario, ScenarioError};
+
+/// Faults begin here, s: braking began at 0.3 s, the car is at about 26 km/h.
+pub const ONSET_S: f64 = 3.0;
+
+/// One row of the matrix.
+#[derive(Debug, Clone, Serialize)]
+pub struct FaultRow {
+    /// What was injected.
+    pub fault: String,
+    /// The state the controller was in at the end.
+    pub final_state: CtrlState,
+    /// The first fault code raised after the onset (None: none).
+    pub fault_code: FaultCode,
+    /// Cycles from the onset to the first change of state after it (None: no change).
+    pub cycles_to_react: Option<u64>,
+    /// The state it changed to.
+    pub reacted_to: Option<CtrlState>,
+    /// Command in the last cycle, A.
+    pub final_i_cmd_a: f64,
+    /// Largest command after the onset, A.
+    pub max_i_cmd_a: f64,
+    /// The car came to rest.
+    pub stopped: bool,
+    /// Closest gap to the lead vehicle, m (negative: collision).
+    pub min_gap_m: f64,
+    /// Final gap minus the target gap, m.
+    pub stop_error_m: f64,
+    /// Stopped short of the lead vehicle.
+    pub short_of_lead: bool,
+    /// Whether physics allows stopping short (false: the brake itself
+    /// failed, or no command reaches it).
+    pub physics_allows: bool,
+    /// The driver took over (the car is the driver's; vplant does not model
+    /// the driver's own braking).
+    pub driver_in_control: bool,
+    /// Frames the controller rejected.
+    pub frames_rejected: u64,
+}
+
+struct Watch {
+    onset_ns: u64,
+    state_at_onset: Option<CtrlState>,
+    first_change: Option<(u64, CtrlState)>,
+    first_fault: FaultCode,
+    max_i: f64,
+    last_i: f64,
+    cycles_after: u64,
+}
+
+impl Observer for Watch {
+    fn on_cycle(&mut self, r: &CycleRecord<'_>) {
+        let o = &r.out.outputs;
+        self.last_i = o.i_cmd_a;
+        if r.t_ns < self.onset_ns {
+            self.state_at_onset = Some(o.state);
+            return;
+        }
+        self.cycles_after += 1;
+        self.max_i = self.max_i.max(o.i_cmd_a);
+        if self.first_fault == FaultCode::None && o.fault != FaultCode::None {
+            self.first_fault = o.fault;
+        }
+        if self.first_change.is_none() && Some(o.state) != self.state_at_onset {
+            self.first_change = Some((self.cycles_after, o.state));
+        }
+    }
+}
+
+fn spec(kind: FaultKind, message: Option<MessageName>, probability: f64) -> FaultSpec {
+    FaultSpec {
+        kind,
+        message,
+        from_s: ONSET_S,
+        to_s: f64::INFINITY,
+        probability,
+        delay_ms: 0.0,
+        efficiency: 0.0,
+        offset_m: 0.0,
+    }
+}
+
+/// How a case changes step 2.
+pub type Change = Box<dyn Fn(&mut Scenario)>;
+
+/// The cases: a name and how it changes step 2.
+pub fn cases() -> Vec<(String, Change)> {
+    use FaultKind as K;
+    use MessageName as M;
+    let mut v: Vec<(String, Change)> = Vec::new();
+    v.push(("none (reference)".into(), Box::new(|_| {})));
+    for p in [0.01, 0.1, 0.25, 0.5] {
+        v.push((
+            format!(
+                "frame loss {:.0} % (all messages, from the start)",
+                p * 100.0
+            ),
+            Box::new(move |sc| {
+                let mut f = spec(K::FrameLoss, None, p);
+                f.from_s = 0.0;
+                sc.faults.push(f);
+            }),
+        ));
+    }
+    v.push((
+        "burst: all frames lost for 0.5 s".into(),
+        Box::new(|sc| {
+            let mut f = spec(K::FrameLoss, None, 1.0);
+            f.to_s = ONSET_S + 0.5;
+            sc.faults.push(f);
+        }),
+    ));
+    v.push((
+        "burst: WHEEL_SPEEDS lost for 2 s".into(),
+        Box::new(|sc| {
+            let mut f = spec(K::FrameLoss, Some(M::WheelSpeeds), 1.0);
+            f.to_s = ONSET_S + 2.0;
+            sc.faults.push(f);
+        }),
+    ));
+    v.push((
+        "delay 20 ms on half the frames (reordering)".into(),
+        Box::new(|sc| {
+            let mut f = spec(K::Delay, None, 0.5);
+            f.delay_ms = 20.0;
+            sc.faults.push(f);
+        }),
+    ));
+    v.push((
+        "WHEEL_SPEEDS 50 ms late".into(),
+        Box::new(|sc| {
+            let mut f = spec(K::Delay, Some(M::WheelSpeeds), 1.0);
+            f.delay_ms = 50.0;
+            sc.faults.push(f);
+        }),
+    ));
+    for p in [0.1, 1.0] {
+        v.push((
+            format!("corrupt checksum on {:.0} % of WHEEL_SPEEDS", p * 100.0),
+            Box::new(move |sc| {
+                sc.faults
+                    .push(spec(K::CorruptChecksum, Some(M::WheelSpeeds), p))
+            }),
+        ));
+    }
+    v.push((
+        "WHEEL_SPEEDS counter stuck".into(),
+        Box::new(|sc| {
+            sc.faults
+                .push(spec(K::StuckCounter, Some(M::WheelSpeeds), 1.0))
+        }),
+    ));
+    v.push((
+        "WHEEL_SPEEDS not available (NaN on the sender)".into(),
+        Box::new(|sc| sc.faults.push(spec(K::Nan, Some(M::WheelSpeeds), 1.0))),
+    ));
+    v.push((
+        "LEAD_OBJECT distance not available (NaN)".into(),
+        Box::new(|sc| sc.faults.push(spec(K::Nan, Some(M::LeadObject), 1.0))),
+    ));
+    v.push((
+        "radar dropout (no object) from the onset".into(),
+        Box::new(|sc| {
+            sc.faults
+                .push(spec(K::SensorDropout, Some(M::LeadObject), 1.0))
+        }),
+    ));
+    for jump in [-15.0, 15.0] {
+        v.push((
+            format!("radar distance jumps {jump:+.0} m"),
+            Box::new(move |sc| {
+                let mut f = spec(K::RadarJump, Some(M::LeadObject), 1.0);
+                f.offset_m = jump;
+                sc.faults.push(f);
+            }),
+        ));
+    }
+    for (what, brake_pedal, accel_pct) in [
+        ("the brake pedal", true, 0.0),
+        ("the accelerator 20 %", false, 20.0),
+    ] {
+        v.push((
+            format!("driver presses {what}"),
+            Box::new(move |sc| {
+                let armed = DriverEvent {
+                    at_s: 0.0,
+                    arm: true,
+                    brake_pedal: false,
+                    accel_pct: 0.0,
+                };
+                let pressed = DriverEvent {
+                    at_s: ONSET_S,
+                    brake_pedal,
+                    accel_pct,
+                    ..armed
+                };
+                sc.driver = vec![armed, pressed];
+            }),
+        ));
+    }
+    for eff in [0.5, 0.0] {
+        v.push((
+            format!("actuator builds {:.0} % of its pressure", eff * 100.0),
+            Box::new(move |sc| {
+                let mut f = spec(K::ActuatorFailure, None, 1.0);
+                f.efficiency = eff;
+                sc.faults.push(f);
+            }),
+        ));
+    }
+    v.push((
+        "BRAKE_CMD lost (brake unit holds, then releases)".into(),
+        Box::new(|sc| sc.faults.push(spec(K::FrameLoss, Some(M::BrakeCmd), 1.0))),
+    ));
+    v.push((
+        "diverging network: eta = 1 (200 times step 2's)".into(),
+        Box::new(|sc| {
+            sc.controller.eta = 1.0;
+        }),
+    ));
+    v
+}
+
+/// Runs the matrix from the weights `w1` (after step 1).
+pub fn matrix(w1: Network, mut progress: impl FnMut(&str)) -> Result<Vec<FaultRow>, ScenarioError> {
+    let base = Scenario::builtin("step2")?;
+    let mut rows = Vec::new();
+    for (name, change) in cases() {
+        let mut sc = base.clone();
+        sc.end.max_s = 25.0;
+        change(&mut sc);
+        let physics_allows = !sc.faults.iter().any(|f| {
+            (f.kind == FaultKind::ActuatorFailure && f.efficiency < 0.3)
+                || (f.kind == FaultKind::FrameLoss
+                    && f.message == Some(MessageName::BrakeCmd)
+                    && f.probability >= 1.0)
+        });
+        let driver_in_control = sc
+            .driver
+            .iter()
+            .any(|d| d.brake_pedal || d.accel_pct > sc.controller.accel_override_pct);
+        // The onset: the earliest fault or driver event, else ONSET_S.
+        let onset_s = sc
+            .faults
+            .iter()
+            .map(|f| f.from_s)
+            .chain(sc.driver.iter().filter(|d| d.at_s > 0.0).map(|d| d.at_s))
+            .fold(f64::INFINITY, f64::min);
+        let onset_s = if onset_s.is_finite() {
+            onset_s
+        } else {
+            ONSET_S
+        };
+        let mut sim = Lockstep::new(&sc, Controller::with_network(sc.controller, w1));
+        let mut w = Watch {
+            onset_ns: (onset_s * 1e9) as u64,
+            state_at_onset: None,
+            first_change: None,
+            first_fault: FaultCode::None,
+            max_i: 0.0,
+            last_i: 0.0,
+            cycles_after: 0,
+        };
+        let s = sim.run(&mut w);
+        let rx = &s.controller_rx;
+        let rejected = rx.wheel_speeds.rejected()
+            + rx.lead_object.rejected()
+            + rx.brake_pressure.rejected()
+            + rx.driver_input.rejected();
+        let row = FaultRow {
+            fault: name,
+            final_state: s.final_state,
+            fault_code: w.first_fault,
+            cycles_to_react: w.first_change.map(|c| c.0),
+            reacted_to: w.first_change.map(|c| c.1),
+            final_i_cmd_a: w.last_i,
+            max_i_cmd_a: w.max_i,
+            stopped: s.stopped,
+            min_gap_m: s.min_gap_m,
+            stop_error_m: s.stop_error_m,
+            short_of_lead: s.min_gap_m > 0.0,
+            physics_allows,
+            driver_in_control,
+            frames_rejected: rejected,
+        };
+        progress(&format!(
+            "{}: {:?}/{:?}, {}",
+            row.fault,
+            row.final_state,
+            row.fault_code,
+            match (
+                row.short_of_lead,
+                row.physics_allows && !row.driver_in_control
+            ) {
+                (true, _) => "short of the lead vehicle",
+                (false, false) => "reached the lead vehicle (the driver's, or physics)",
+                (false, true) => "REACHED the lead vehicle",
+            }
+        ));
+        rows.push(row);
+    }
+    Ok(rows)
+}
+
+/// The controller alone, braking, fed a bad value from cycle 10 on.
+#[derive(Debug, Clone, Serialize)]
+pub struct InputRow {
+    /// What was fed.
+    pub input: String,
+    /// Command just before, A.
+    pub i_before_a: f64,
+    /// State after 5 cycles of it.
+    pub state: CtrlState,
+    /// Fault code.
+    pub fault: FaultCode,
+    /// Command, A (always finite and within 0..i_max).
+    pub i_cmd_a: f64,
+    /// The weights stayed finite.
+    pub weights_finite: bool,
+}
+
+/// Non-finite and absurd inputs, straight into `Controller::step`.
+pub fn bad_inputs(w1: Network) -> Vec<InputRow> {
+    let cfg = controller::ControllerConfig {
+        hold_enabled: false,
+        ..Default::default()
+    };
+    let good = |v: f64, dist: f64| Inputs {
+        wheel_speeds_mps: Some([v; 4]),
+        lead: Some(LeadInput {
+            valid: true,
+            dist_m: dist,
+            v_rel_mps: -v,
+        }),
+        driver: Some(DriverInputs {
+            armed: true,
+            ..Default::default()
+        }),
+        brake_pressure_pa: Some(1.0e6),
+        io_fault: None,
+    };
+    type Bad = Box<dyn Fn(&mut Inputs)>;
+    let lead = |dist_m: f64, v_rel_mps: f64| -> Bad {
+        Box::new(move |i: &mut Inputs| {
+            i.lead = Some(LeadInput {
+                valid: true,
+                dist_m,
+                v_rel_mps,
+            });
+        })
+    };
+    let cases: Vec<(&str, Bad)> = vec![
+        (
+            "wheel speed NaN",
+            Box::new(|i| i.wheel_speeds_mps = Some([f64::NAN; 4])),
+        ),
+        (
+            "wheel speed +Inf",
+            Box::new(|i| i.wheel_speeds_mps = Some([f64::INFINITY; 4])),
+        ),
+        (
+            "wheel speed -1e300",
+            Box::new(|i| i.wheel_speeds_mps = Some([-1e300; 4])),
+        ),
+        (
+            "one wheel NaN",
+            Box::new(|i| i.wheel_speeds_mps = Some([8.0, f64::NAN, 8.0, 8.0])),
+        ),
+        ("lead distance NaN", lead(f64::NAN, 0.0)),
+        ("lead distance -Inf", lead(f64::NEG_INFINITY, 0.0)),
+        ("lead relative speed 1e300", lead(30.0, 1e300)),
+        (
+            "accelerator NaN",
+            Box::new(|i| {
+                i.driver = Some(DriverInputs {
+                    armed: true,
+                    accel_pedal_pct: f64::NAN,
+                    ..Default::default()
+                })
+            }),
+        ),
+        (
+            "brake pressure NaN",
+            Box::new(|i| i.brake_pressure_pa = Some(f64::NAN)),
+        ),
+    ];
+    let mut out = Vec::new();
+    for (name, bad) in cases {
+        // Braking, following the pattern a little too fast (so that the
+        // command is well above 0), then 5 cycles of the bad input.
+        let mut c = Controller::with_network(cfg, w1);
+        let mut v = 30.0 / 3.6;
+        let mut dist = 45.0;
+        let mut o = c.step(&good(v, dist), 0.1);
+        for _ in 0..30 {
+            dist -= v * 0.1;
+            v = if o.v_des_mps > 0.0 {
+                o.v_des_mps + 0.3
+            } else {
+                v
+            };
+            o = c.step(&good(v, dist), 0.1);
+        }
+        let before = o.i_cmd_a;
+        for _ in 0..5 {
+            let mut i = good(v, dist);
+            bad(&mut i);
+            o = c.step(&i, 0.1);
+        }
+        out.push(InputRow {
+            input: name.into(),
+            i_before_a: before,
+            state: o.state,
+            fault: o.fault,
+            i_cmd_a: o.i_cmd_a,
+            weights_finite: c.network().params().iter().all(|p| p.is_finite()),
+        });
+    }
+    out
+}
+
+/// Writes `summary.json` and `REPORT.md`.
+pub fn write(
+    rows: &[FaultRow],
+    inputs: &[InputRow],
+    dir: &Path,
+    command: &str,
+) -> std::io::Result<()> {
+    std::fs::create_dir_all(dir)?;
+    let j = serde_json::json!({ "felbrake_version": env!("CARGO_PKG_VERSION"), "onset_s": ONSET_S, "matrix": rows, "inputs": inputs });
+    std::fs::write(
+        dir.join("summary.json"),
+        serde_json::to_string_pretty(&j).map_err(std::io::Error::other)?,
+    )?;
+    let mut md = String::new();
+    let _ = writeln!(md, "# felbrake under injected faults\n");
+    let _ = writeln!(
+        md,
+        "The paper's step 2 (30 km/h to a full stop 3 m behind a stopped car, clutch out) in the lockstep simulation, FEL with its \
+         step-1 weights, one fault at a time from {ONSET_S} s (braking began at 0.3 s) unless the row says otherwise. \
+         \"Reacts\" is the first change of state after the onset and how many 100 ms cycles it took. \
+         Generated by `{command}` (felbrake {}).\n",
+        env!("CARGO_PKG_VERSION")
+    );
+    let _ = writeln!(
+        md,
+        "| fault | reacts | fault code | final state | I_cmd at the end, A | max I_cmd, A | frames rejected | stopped | closest gap, m | stop error, m | short of the lead |\n|---|---|---|---|---|---|---|---|---|---|---|"
+    );
+    for r in rows {
+        let react = match (r.cycles_to_react, r.reacted_to) {
+            (Some(n), Some(s)) => format!("{s:?} in {n}"),
+            _ => "-".into(),
+        };
+        let short = match (r.short_of_lead, r.physics_allows, r.driver_in_control) {
+            (true, _, _) => "yes".to_string(),
+            (false, _, true) => {
+                "no: the driver took over (their braking is not modelled)".to_string()
+            }
+            (false, false, _) => "no: physics, the brake cannot".to_string(),
+            (false, true, false) => "**no**".to_string(),
+        };
+        let _ = writeln!(
+            md,
+            "| {} | {react} | {:?} | {:?} | {:.3} | {:.3} | {} | {} | {:.2} | {:+.2} | {short} |",
+            r.fault,
+            r.fault_code,
+            r.final_state,
+            r.final_i_cmd_a,
+            r.max_i_cmd_a,
+            r.frames_rejected,
+            if r.stopped { "yes" } else { "no" },
+            r.min_gap_m,
+            r.stop_error_m
+        );
+    }
+    let _ = writeln!(
+        md,
+        "\nThe wire cannot carry NaN or Inf (the DBC's raw fields are integers; \"not available\" is all ones, the NaN rows above). \
+         Inside the process they can occur, so the controller is also fed them directly, braking at about 29 km/h, for 5 cycles:\n"
+    );
+    let _ = writeln!(
+        md,
+        "| input | I_cmd before, A | state after | fault | I_cmd after, A | weights finite |\n|---|---|---|---|---|---|"
+    );
+    for r in inputs {
+        let _ = writeln!(
+            md,
+            "| {} | {:.3} | {:?} | {:?} | {:.3} | {} |",
+            r.input, r.i_before_a, r.state, r.fault, r.i_cmd_a, r.weights_finite
+        );
+    }
+    let _ = writeln!(
+        md,
+        "\nThe pattern is planned once, from the distance at engagement (eqns A5-A20), as in the paper: radar dropouts and jumps \
+         after that do not change the braking (rows above). A lost radar before engagement keeps the controller Armed.\n\n\
+         Out-of-range values on the wire (a raw value the DBC's range excludes) are rejected by the receiver and counted \
+         (`out_of_range`); their handling is covered by the can-defs property tests rather than a row here."
+    );
+    std::fs::write(dir.join("REPORT.md"), md)
+}

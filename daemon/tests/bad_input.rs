@@ -1,0 +1,140 @@
+//! Bad input to every decoder of the daemon, as properties: arbitrary and
+//! mutated bytes into the MCAP reader and the replay, arbitrary text into
+//! the candump parser, the configuration and the weights file. No panic,
+//! no unbounded allocation (the reader bounds every length), and what
+//! parses is usable. The inputs that the fuzzer (fuzz/run) found are kept
+//! here as regression cases.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
+
+use felbrake::candump;
+use felbrake::config::Config;
+use felbrake::logread::LogFile;
+use felbrake::replay::{Recording, WhatIf, replay};
+use felbrake::run::{BusChoice, RunOptions, run};
+use proptest::prelude::*;
+
+fn read_and_replay(bytes: &[u8]) {
+    if let Ok(log) = LogFile::read(bytes)
+        && let Ok(rec) = Recording::from_files(&[log])
+    {
+        let _ = replay(&rec, &WhatIf::default(), |c| {
+            assert!(c.json.i_cmd_a.is_finite())
+        });
+    }
+}
+
+fn a_real_log() -> Vec<u8> {
+    static LOG: std::sync::OnceLock<Vec<u8>> = std::sync::OnceLock::new();
+    LOG.get_or_init(|| {
+        let dir = tempfile::tempdir().unwrap();
+        let text = format!(
+            "[loop]\nallow_non_realtime = true\nlock_memory = false\n[log]\ndir = {:?}\n[paths]\nweights = {:?}\n",
+            dir.path().join("log"),
+            dir.path().join("w.json")
+        );
+        let cfg = Config::from_toml(&text, Path::new("t.toml")).unwrap();
+        let bus = BusChoice::Sim {
+            scenario: Box::new(vplant::Scenario::builtin("step2").unwrap()),
+            realtime: false,
+        };
+        let opts = RunOptions {
+            max_cycles: Some(15),
+            log_prefix: Some("p".into()),
+        };
+        let r = run(&cfg, &text, bus, &opts, Arc::new(AtomicBool::new(false))).unwrap();
+        std::fs::read(&r.log.unwrap().files[0]).unwrap()
+    })
+    .clone()
+}
+
+#[test]
+fn inputs_the_fuzzer_found_are_read_without_panic_or_huge_allocations() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/fuzz");
+    for e in std::fs::read_dir(dir).unwrap() {
+        let bytes = std::fs::read(e.unwrap().path()).unwrap();
+        read_and_replay(&bytes);
+    }
+    // A chunk that claims to decompress to 2^60 bytes.
+    let mut b = felbrake::logread::MAGIC.to_vec();
+    let mut body = Vec::new();
+    body.extend_from_slice(&0u64.to_le_bytes());
+    body.extend_from_slice(&0u64.to_le_bytes());
+    body.extend_from_slice(&(1u64 << 60).to_le_bytes());
+    body.extend_from_slice(&0u32.to_le_bytes());
+    body.extend_from_slice(&4u32.to_le_bytes());
+    body.extend_from_slice(b"zstd");
+    body.extend_from_slice(&0u64.to_le_bytes());
+    b.push(0x06);
+    b.extend_from_slice(&(body.len() as u64).to_le_bytes());
+    b.extend_from_slice(&body);
+    assert!(LogFile::read(&b).is_err());
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(300))]
+
+    #[test]
+    fn arbitrary_bytes_after_the_magic_never_panic(tail in proptest::collection::vec(any::<u8>(), 0..2000)) {
+        let mut b = felbrake::logread::MAGIC.to_vec();
+        b.extend_from_slice(&tail);
+        read_and_replay(&b);
+    }
+
+    #[test]
+    fn a_real_log_mutated_or_cut_never_panics(
+        flips in proptest::collection::vec((any::<prop::sample::Index>(), any::<u8>()), 1..8),
+        cut in any::<prop::sample::Index>(),
+    ) {
+        let mut b = a_real_log();
+        for (at, x) in flips {
+            let i = at.index(b.len());
+            b[i] ^= x | 1;
+        }
+        let n = cut.index(b.len() + 1);
+        read_and_replay(&b[..n]);
+    }
+
+    #[test]
+    fn candump_lines_never_panic_and_what_parses_round_trips(line in "\\PC{0,60}") {
+        if let Ok(Some(f)) = candump::parse_line(&line, 1) {
+            let again = candump::parse_line(&candump::format_line(f.t_ns / 1000 * 1000, &f.iface, &f.frame), 1).unwrap().unwrap();
+            prop_assert_eq!((again.frame.id, again.frame.len, again.frame.data), (f.frame.id, f.frame.len, f.frame.data));
+        }
+    }
+
+    #[test]
+    fn candump_shaped_lines_never_panic(
+        ts in "\\([0-9]{0,12}\\.[0-9]{0,10}\\)",
+        id in "[0-9A-Fa-fxX]{0,9}",
+        data in "[0-9A-Fa-f#R]{0,20}",
+    ) {
+        let _ = candump::parse_line(&format!("{ts} can0 {id}#{data}"), 1);
+    }
+
+    #[test]
+    fn configuration_text_never_panics(text in "\\PC{0,200}") {
+        if let Ok(cfg) = Config::from_toml(&text, Path::new("p.toml")) {
+            prop_assert!(cfg.period_ns() >= 1_000_000);
+        }
+    }
+
+    #[test]
+    fn configuration_values_out_of_range_are_refused_by_key(period in any::<f64>(), prio in any::<i64>()) {
+        let text = format!("[loop]\nperiod_ms = {period:?}\npriority = {prio}\n");
+        match Config::from_toml(&text, Path::new("p.toml")) {
+            Ok(cfg) => prop_assert!((1.0..=1000.0).contains(&cfg.control_loop.period_ms) || cfg.period_ns() >= 1_000_000),
+            Err(e) => prop_assert!(e.to_string().contains("loop.") || e.to_string().contains("p.toml")),
+        }
+    }
+
+    #[test]
+    fn weights_text_never_panics_and_what_loads_is_finite(text in "\\PC{0,300}") {
+        if let Ok(n) = controller::Network::from_json(&text) {
+            prop_assert!(n.params().iter().all(|p| p.is_finite()));
+        }
+    }
+}

@@ -1,0 +1,184 @@
+//! Crash safety and a full disk, with the real binary on the real clock:
+//! felbrake killed with SIGKILL at random moments leaves an MCAP log that
+//! reads up to its last finished chunk and a weights file that is the old
+//! or the new one, never corrupt, and a restart resumes from it; a disk
+//! that fills up degrades logging, not the loop, and logging recovers.
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use felbrake::logread::LogFile;
+use felbrake::record::{CycleJson, topic};
+
+const FELBRAKE: &str = env!("CARGO_BIN_EXE_felbrake");
+
+fn config(dir: &Path) -> std::path::PathBuf {
+    // 10 ms cycles, chunks finished every 10 ms, weights saved on every
+    // small change: many writes to be killed in the middle of.
+    let text = format!(
+        "[controller]\neta = 0.05\nhold_enabled = false\n[loop]\nperiod_ms = 10.0\nallow_non_realtime = true\n\
+         [log]\ndir = {:?}\nflush_interval_ms = 10\nsync_interval_ms = 50\nweights_change = 0.0005\n\
+         [paths]\nweights = {:?}\n",
+        dir.join("log"),
+        dir.join("weights.json")
+    );
+    let p = dir.join("felbrake.toml");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+#[test]
+fn kill_9_at_random_moments_leaves_readable_logs_and_whole_weights() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path());
+    let weights = dir.path().join("weights.json");
+    // Deterministic "random" kill times between 0.3 and 1.5 s.
+    let mut x = 0x9E37_79B9_7F4A_7C15u64;
+    let mut saw_weights = false;
+    for run in 0..8 {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        let ms = 300 + x % 1200;
+        let prefix = format!("run{run}");
+        let mut child = Command::new(FELBRAKE)
+            .args([
+                "run",
+                "-c",
+                cfg.to_str().unwrap(),
+                "--sim",
+                "step2",
+                "--realtime",
+                "--log-prefix",
+                &prefix,
+            ])
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(ms));
+        child.kill().unwrap(); // SIGKILL
+        let out = child.wait_with_output().unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        // Never a corrupt weights file at start-up.
+        assert!(!stderr.contains("unusable"), "run {run}: {stderr}");
+        if saw_weights {
+            assert!(
+                stderr.contains("loaded from") || !stderr.contains("fresh from seed"),
+                "run {run}: {stderr}"
+            );
+        }
+
+        // The log reads up to its last whole chunk: cycles 0..n in order.
+        let path = dir.path().join("log").join(format!("{prefix}-001.mcap"));
+        let log = LogFile::read_path(&path)
+            .unwrap_or_else(|e| panic!("run {run} killed at {ms} ms: {e}"));
+        let cycles: Vec<CycleJson> = log.parsed(topic::CYCLE).unwrap();
+        assert!(
+            cycles.iter().enumerate().all(|(k, c)| c.cycle == k as u64),
+            "run {run}"
+        );
+        assert!(log.metadata_of("felbrake.config").is_some());
+        if ms > 600 {
+            assert!(
+                !cycles.is_empty(),
+                "run {run}: nothing readable after {ms} ms"
+            );
+        }
+
+        // The weights file is whole or absent, never corrupt.
+        if weights.exists() {
+            let text = std::fs::read_to_string(&weights).unwrap();
+            controller::Network::from_json(&text).unwrap_or_else(|e| {
+                panic!("run {run} killed at {ms} ms left a corrupt weights file: {e}")
+            });
+            saw_weights = true;
+        }
+    }
+    assert!(saw_weights, "no run got as far as saving its weights");
+
+    // A restart resumes from the weights on disk, and finishes cleanly.
+    let out = Command::new(FELBRAKE)
+        .args([
+            "run",
+            "-c",
+            cfg.to_str().unwrap(),
+            "--sim",
+            "step2",
+            "--max-cycles",
+            "20",
+            "--log-prefix",
+            "resume",
+        ])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains(&format!("weights: loaded from {}", weights.display())),
+        "{stderr}"
+    );
+    let leftovers: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .filter_map(Result::ok)
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.contains(".tmp."))
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
+}
+
+#[test]
+fn a_full_disk_degrades_logging_not_the_loop_and_logging_recovers() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path());
+    let log_dir = dir.path().join("log");
+    std::fs::create_dir_all(&log_dir).unwrap();
+    // The first file lands on /dev/full: every write fails with ENOSPC.
+    std::os::unix::fs::symlink("/dev/full", log_dir.join("full-001.mcap")).unwrap();
+    let report = dir.path().join("report.json");
+    let out = Command::new(FELBRAKE)
+        .args([
+            "run",
+            "-c",
+            cfg.to_str().unwrap(),
+            "--sim",
+            "step2",
+            "--realtime",
+            "--max-cycles",
+            "300",
+            "--log-prefix",
+            "full",
+            "--report-json",
+            report.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("No space left on device"), "{stderr}");
+    let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
+    assert_eq!(r["control"]["cycles"], 300, "the loop ran every cycle");
+    assert!(r["log"]["errors"].as_u64().unwrap() >= 1);
+    // Recovered: the next part holds the later cycles, readable.
+    let files = r["log"]["files"].as_array().unwrap();
+    let last = files
+        .last()
+        .expect("a file after recovery")
+        .as_str()
+        .unwrap();
+    assert!(last.ends_with("full-002.mcap"), "{files:?}");
+    let log = LogFile::read_path(Path::new(last)).unwrap();
+    assert!(log.truncated.is_none());
+    let cycles: Vec<CycleJson> = log.parsed(topic::CYCLE).unwrap();
+    assert!(
+        !cycles.is_empty() && cycles.last().unwrap().cycle == 299,
+        "{}",
+        cycles.len()
+    );
+}
