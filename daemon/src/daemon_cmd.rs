@@ -38,10 +38,10 @@ pub struct RunArgs {
     /// With --sim: run on the real monotonic clock, one cycle per period.
     #[arg(long, requires = "sim")]
     pub realtime: bool,
-    /// Take the controller and receive settings ([controller], [can_rx])
-    /// from this scenario instead of the configuration file: on a bench,
-    /// to drive vplant's car with exactly the settings of the lockstep run
-    /// of the same scenario.
+    /// Take the controller settings ([controller]) from this scenario
+    /// instead of the configuration file: on a bench, to drive vplant's car
+    /// with exactly the control law of the lockstep run of the same
+    /// scenario. Receive timeouts ([can_rx]) stay the configuration's.
     #[arg(long, value_name = "SCENARIO")]
     pub controller_from: Option<String>,
     /// Stop after this many cycles (with --sim the default is the
@@ -118,7 +118,6 @@ pub fn run_daemon(a: &RunArgs) -> Result<()> {
     if let Some(name) = &a.controller_from {
         let sc = crate::sim::load_scenario(name)?;
         cfg.controller = sc.controller;
-        cfg.can_rx = sc.node;
     }
     cfg.validate().map_err(|e| {
         anyhow::anyhow!(

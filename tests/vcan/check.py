@@ -168,6 +168,14 @@ def case_mass_plus200(name, d, data, t, report, cycles, frames):
     check(any(c["learning_applied"] for c in cycles), f"{name}: learning on and applied")
 
 
+def config_timeout_ns(data):
+    """The WHEEL_SPEEDS timeout the run was configured with."""
+    import tomllib
+    with open(os.path.join(data, "felbrake.toml"), "rb") as f:
+        ms = tomllib.load(f).get("can_rx", {}).get("timeout_wheel_speeds_ms", 30)
+    return ms * 1_000_000
+
+
 def case_wheel_speed_loss(name, d, data, t, report, cycles, frames):
     rx = [f for f in t["/can/rx"] if f["id"] == WHEEL_SPEEDS and f["status"] == "accepted"]
     last_ns = rx[-1]["t_mono_ns"]
@@ -176,11 +184,14 @@ def case_wheel_speed_loss(name, d, data, t, report, cycles, frames):
     if not check(faulted, f"{name}: Fault after the wheel speeds stopped"):
         return
     first = faulted[0]
-    timeout_ns = 30_000_000
+    timeout_ns = config_timeout_ns(data)
     delay = first["t_mono_ns"] - last_ns
     # Stale once no valid frame for the timeout; seen at the next cycle.
     check(first["fault"] == "WheelSpeedStale", f"{name}: fault WheelSpeedStale ({first['fault']})")
-    check(delay <= timeout_ns + PERIOD_NS + 20_000_000, f"{name}: Fault {delay / 1e6:.1f} ms after the last frame (timeout 30 ms + one period)")
+    check(
+        delay <= timeout_ns + PERIOD_NS + 20_000_000,
+        f"{name}: Fault {delay / 1e6:.1f} ms after the last frame (timeout {timeout_ns / 1e6:.0f} ms + one period)",
+    )
     later = [c for c in cycles if c["t_mono_ns"] >= first["t_mono_ns"] + 500_000_000]
     check(later, f"{name}: felbrake ran on after the fault")
     check(all(c["state"] == "Fault" and c["brake_request"] and abs(c["i_cmd_a"] - 1.0) < 1e-6 for c in later),

@@ -14,6 +14,13 @@ CASES=${*:-step2_learned mass_plus200 wheel_speed_loss bad_checksum iface_bounce
 
 say() { echo "[vcan] $*"; }
 
+# vplant on CPU 0 under SCHED_FIFO 70 (felbrake: CPU 1, FIFO 80, from its
+# configuration), so that the virtual car keeps its 10 ms frames on time.
+VPLANT="vplant"
+if command -v chrt >/dev/null && command -v taskset >/dev/null && [ "$(grep -c ^processor /proc/cpuinfo)" -ge 2 ]; then
+    VPLANT="taskset -c 0 chrt -f 70 vplant"
+fi
+
 vcan_up() {
     ip link show "$IFACE" >/dev/null 2>&1 || ip link add dev "$IFACE" type vcan || return 1
     ip link set "$IFACE" up
@@ -52,7 +59,7 @@ stop_all() {
 
 # plant DIR SCENARIO: vplant in the foreground until its scenario ends.
 plant() {
-    vplant --iface "$IFACE" --scenario "$2" --truth "$1/truth.csv" --summary-json "$1/plant.json" \
+    $VPLANT --iface "$IFACE" --scenario "$2" --truth "$1/truth.csv" --summary-json "$1/plant.json" \
         >"$1/vplant.out" 2>"$1/vplant.err"
     echo $? >"$1/vplant.rc"
 }
@@ -77,7 +84,7 @@ run_case() {
     wheel_speed_loss)
         # vplant dies mid-braking: braking starts at 0.3 s of its scenario.
         start_felbrake "$d" step2
-        vplant --iface "$IFACE" --scenario step2 >"$d/vplant.out" 2>"$d/vplant.err" &
+        $VPLANT --iface "$IFACE" --scenario step2 >"$d/vplant.out" 2>"$d/vplant.err" &
         VP=$!
         sleep 3
         kill -KILL "$VP"
