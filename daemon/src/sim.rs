@@ -29,6 +29,11 @@ pub struct SimArgs {
     /// Print the summary of each trial as JSON instead of text.
     #[arg(long)]
     pub json: bool,
+    /// Also run the last trial through the daemon's own loop, logger and
+    /// in-process bus (simulated time) and write its MCAP log here, for
+    /// Foxglove, `tests/check_mcap.py` or `felbrake replay`.
+    #[arg(long, value_name = "DIR")]
+    pub log_dir: Option<PathBuf>,
     /// The first control cycle at this time of the car's clock, ms (default:
     /// one period, 100 ms). On a real bus the cycles fall at any phase of
     /// the car's time; this reproduces the phase of a bus run.
@@ -110,6 +115,42 @@ fn write_truth(path: &Path, steps: &[vplant::Truth]) -> Result<()> {
     Ok(())
 }
 
+/// The last trial again, through the daemon's loop on the in-process bus,
+/// logged to MCAP in `dir`: from the weights the last trial started with.
+fn write_log(sc: &Scenario, start: &Network, dir: &Path) -> Result<()> {
+    use std::sync::Arc;
+    use std::sync::atomic::AtomicBool;
+    let tmp = tempfile::tempdir().context("a temporary directory for the weights")?;
+    let mut cfg = felbrake::config::Config {
+        controller: sc.controller,
+        can_rx: sc.node,
+        ..Default::default()
+    };
+    cfg.control_loop.allow_non_realtime = true;
+    cfg.control_loop.lock_memory = false;
+    cfg.log.dir = dir.to_path_buf();
+    cfg.paths.weights = tmp.path().join("weights.json");
+    std::fs::write(&cfg.paths.weights, start.to_json()).context("writing the starting weights")?;
+    let text = toml::to_string(&cfg).context("the configuration as TOML")?;
+    let bus = felbrake::run::BusChoice::Sim {
+        scenario: Box::new(sc.clone()),
+        realtime: false,
+    };
+    let cycles = (sc.end.max_s * 10.0).ceil() as u64;
+    let opts = felbrake::run::RunOptions {
+        max_cycles: Some(cycles.max(1)),
+        log_prefix: Some(format!("sim-{}", sc.name)),
+    };
+    let r = felbrake::run::run(&cfg, &text, bus, &opts, Arc::new(AtomicBool::new(false)))?;
+    for f in r.log.iter().flat_map(|l| l.files.iter()) {
+        eprintln!(
+            "MCAP log of the daemon's loop on this scenario: {}",
+            f.display()
+        );
+    }
+    Ok(())
+}
+
 /// Runs `felbrake sim`.
 pub fn run(a: &SimArgs) -> Result<()> {
     let sc = load_scenario(&a.scenario)?;
@@ -125,7 +166,9 @@ pub fn run(a: &SimArgs) -> Result<()> {
     };
     let mut out = std::io::stdout().lock();
     let trials = a.trials.max(1);
+    let mut last_start = *ctrl.network();
     for k in 1..=trials {
+        last_start = *ctrl.network();
         let mut sim = match a.first_cycle_ms {
             Some(ms) if ms.is_finite() && ms >= 0.0 => Lockstep::with_timing(
                 &sc,
@@ -152,6 +195,9 @@ pub fn run(a: &SimArgs) -> Result<()> {
             print_summary(&mut out, k, &summary)?;
         }
         ctrl = sim.into_controller();
+    }
+    if let Some(dir) = &a.log_dir {
+        write_log(&sc, &last_start, dir)?;
     }
     if let Some(p) = &a.save_weights {
         std::fs::write(p, ctrl.network().to_json())
