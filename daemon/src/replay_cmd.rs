@@ -190,7 +190,7 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
         replayed.push(c.json.clone());
     });
     if let Some(w) = writer {
-        w.finish(&rec, replayed.last().is_some())?;
+        w.finish(replayed.last().is_some())?;
     }
 
     let logged = RunSummary::of(rec.logged_cycles());
@@ -380,12 +380,11 @@ impl ReplayWriter {
         self.last_params = Some((c.params, c.updates));
     }
 
-    fn finish(mut self, rec: &Recording, any: bool) -> Result<()> {
+    fn finish(mut self, any: bool) -> Result<()> {
         if any && let Some((p, u)) = self.last_params {
             self.sink
                 .push(Record::Weights(self.last_t, WeightsReason::Shutdown, u, p));
         }
-        let _ = rec;
         drop(self.sink);
         let r = self.logger.finish();
         if r.errors > 0 || r.lost > 0 {

@@ -17,8 +17,10 @@ say() { echo "[vcan] $*"; }
 # vplant on CPU 0 under SCHED_FIFO 70 (felbrake: CPU 1, FIFO 80, from its
 # configuration), so that the virtual car keeps its 10 ms frames on time.
 VPLANT="vplant"
+PLAYER=""
 if command -v chrt >/dev/null && command -v taskset >/dev/null && [ "$(grep -c ^processor /proc/cpuinfo)" -ge 2 ]; then
     VPLANT="taskset -c 0 chrt -f 70 vplant"
+    PLAYER="taskset -c 0 chrt -f 70"
 fi
 
 vcan_up() {
@@ -125,7 +127,7 @@ run_case() {
         src=$OUT/step2_learned/log/felbrake-001.mcap
         [ -e "$src" ] || { say "replay_to_bus needs the step2_learned case first"; return 1; }
         cp "$src" "$d/source.mcap"
-        felbrake replay --to-bus "$IFACE" "$d/source.mcap" >"$d/replay.out" 2>"$d/replay.err"
+        $PLAYER felbrake replay --to-bus "$IFACE" "$d/source.mcap" >"$d/replay.out" 2>"$d/replay.err"
         echo $? >"$d/replay.rc"
         sleep 0.3
         kill -INT "$CD" 2>/dev/null
