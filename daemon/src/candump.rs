@@ -146,12 +146,9 @@ pub fn mcap_to_candump(log: &LogFile, iface: &str) -> Result<String, ConvertErro
         }
         let j: FrameJson = serde_json::from_slice(&m.data)
             .map_err(|e| ConvertError::Malformed(format!("frame record {k}: {e}")))?;
-        if j.data.len() > 8 {
-            return Err(ConvertError::Malformed(format!(
-                "frame record {k}: more than 8 data bytes"
-            )));
-        }
-        let f = Frame::new(j.id, &j.data, m.log_time_ns);
+        let f = j
+            .frame(m.log_time_ns)
+            .map_err(|e| ConvertError::Malformed(format!("frame record {k}: {e}")))?;
         lines.push((m.log_time_ns, k, format_line(m.log_time_ns, iface, &f)));
     }
     lines.sort_by_key(|(t, k, _)| (*t, *k));
@@ -224,12 +221,10 @@ pub fn rx_frames(log: &LogFile) -> Result<Vec<Frame>, ConvertError> {
     for (k, m) in log.topic(topic::CAN_RX).enumerate() {
         let j: FrameJson = serde_json::from_slice(&m.data)
             .map_err(|e| ConvertError::Malformed(format!("/can/rx record {k}: {e}")))?;
-        if j.data.len() > 8 {
-            return Err(ConvertError::Malformed(format!(
-                "/can/rx record {k}: more than 8 data bytes"
-            )));
-        }
-        out.push(Frame::new(j.id, &j.data, j.t_mono_ns));
+        out.push(
+            j.frame(j.t_mono_ns)
+                .map_err(|e| ConvertError::Malformed(format!("/can/rx record {k}: {e}")))?,
+        );
     }
     Ok(out)
 }

@@ -343,6 +343,21 @@ pub struct FrameJson {
     pub status: String,
 }
 
+impl FrameJson {
+    /// The frame, stamped `t_ns`; refused when it has more data bytes than
+    /// classic CAN carries (a damaged or foreign log).
+    pub fn frame(&self, t_ns: u64) -> Result<Frame, String> {
+        if self.data.len() > can_defs::DLC {
+            return Err(format!(
+                "frame 0x{:X} with {} data bytes (classic CAN has at most 8)",
+                self.id,
+                self.data.len()
+            ));
+        }
+        Ok(Frame::new(self.id, &self.data, t_ns))
+    }
+}
+
 /// `/controller/weights`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct WeightsJson {

@@ -108,17 +108,6 @@ pub struct Recording {
     pub config_toml: String,
 }
 
-fn frame_of(j: &FrameJson) -> Result<Frame, ReplayError> {
-    if j.data.len() > 8 {
-        return Err(ReplayError::Malformed(format!(
-            "frame 0x{:X} with {} data bytes (classic CAN has at most 8)",
-            j.id,
-            j.data.len()
-        )));
-    }
-    Ok(Frame::new(j.id, &j.data, j.t_mono_ns))
-}
-
 impl Recording {
     /// The recording in one or more consecutive files of a run (the parts
     /// of a rotated log, first part first).
@@ -184,7 +173,7 @@ impl Recording {
                 if ch == c_rx {
                     let j: FrameJson =
                         serde_json::from_slice(&m.data).map_err(|e| bad("a /can/rx frame", e))?;
-                    rx.push(frame_of(&j)?);
+                    rx.push(j.frame(j.t_mono_ns).map_err(ReplayError::Malformed)?);
                     rx_status.push(j.status);
                 } else if ch == c_tx {
                     let j: FrameJson =
