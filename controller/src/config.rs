@@ -3,12 +3,13 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::brake_model::BrakeModelConfig;
+
 /// Standard gravity as the paper uses it (1 G = 9.8 m/s^2).
 pub const G_MPS2: f64 = 9.8;
 
 /// A parameter outside what the controller can work with.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("{key} = {value}: {reason}")]
+#[derive(Debug, Clone, PartialEq)]
 pub struct ConfigError {
     /// Dotted key, as in the TOML file (`controller.kp_a_per_mps`).
     pub key: String,
@@ -16,7 +17,24 @@ pub struct ConfigError {
     pub value: String,
     /// What it must be.
     pub reason: &'static str,
+    /// The range it must lie in, where there is one.
+    pub range: Option<(f64, f64)>,
 }
+
+impl std::fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self.range {
+            Some((lo, hi)) => write!(
+                f,
+                "{} = {}: must be within {lo} to {hi}",
+                self.key, self.value
+            ),
+            None => write!(f, "{} = {}: {}", self.key, self.value, self.reason),
+        }
+    }
+}
+
+impl std::error::Error for ConfigError {}
 
 /// The feedforward network's scaling and initialisation.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -101,13 +119,15 @@ pub struct ControllerConfig {
     pub v_engage_min_mps: f64,
     /// Own speed at or below which the car counts as stopped, m/s.
     pub v_stopped_mps: f64,
-    /// The car must stay stopped this long after the pattern ends before
-    /// Holding, s.
+    /// The car must be at rest, with the gap steady, this long before
+    /// Holding, s (at least two 100 ms cycles).
     pub stop_confirm_s: f64,
     /// Go to Holding at the stop (off: keep following the finished pattern,
     /// as the paper's experiments do).
     pub hold_enabled: bool,
-    /// Current while Holding, A: enough to keep the car still on a grade.
+    /// Least current while Holding, A (the hold current is also at least
+    /// what the brake model says holds the car on its grade, and the
+    /// current at the stop).
     pub i_hold_a: f64,
     /// Current of the safe fallback when the wheel speed is lost while
     /// braking, A: sized for a controlled stop.
@@ -120,6 +140,56 @@ pub struct ControllerConfig {
     /// pauses, because the velocity error is unknown (0: sensors read down
     /// to rest).
     pub v_sensor_min_mps: f64,
+    /// Close the loop on the radar every cycle (the gap, the speed below
+    /// the wheels' cut-off, the lead's stop point), with the terminal phase
+    /// and the safety floor. Off: the paper's controller, planned once and
+    /// tracked on the wheel speed alone, for the experiments that reproduce
+    /// it; never on a car.
+    pub gap_feedback: bool,
+    /// Position gain `k_x` of the gap feedback, 1/s: a metre closer to the
+    /// stop point than the pattern counts as `k_x` m/s too fast.
+    pub kx_per_s: f64,
+    /// Largest change of `F` per cycle per ampere of `I_fb` that one
+    /// learning step may make (felbrake's law; see `law::learn`).
+    pub learn_gain_max: f64,
+    /// Fastest the pattern clock may run when re-anchored to the measured
+    /// distance, times real time.
+    pub clock_rate_max: f64,
+    /// Largest difference between a radar distance and the dead-reckoned
+    /// one that is believed at once, m.
+    pub radar_jump_m: f64,
+    /// A closer radar distance beyond `radar_jump_m` is believed once it has
+    /// persisted this long, s.
+    pub radar_confirm_s: f64,
+    /// The pattern is re-planned during `T0` when the stop point has moved
+    /// by more than this from where it was planned, m.
+    pub replan_tol_m: f64,
+    /// A lead slowing harder than this is braking to a stop, m/s^2: its
+    /// stop point is planned for before it has stopped.
+    pub lead_decel_min_mps2: f64,
+    /// A lead must be seen braking this long before its stop point is
+    /// planned for, s (the lead's deceleration estimate settles).
+    pub lead_confirm_s: f64,
+    /// The position term `k_x (r_d - r)` is limited to this, m/s: it trims
+    /// what the re-anchored clock leaves over; larger errors are the
+    /// clock's and the safety floor's.
+    pub pos_term_max_mps: f64,
+    /// `A_max` is at most this share of the brake capacity observed.
+    pub a_capacity_share: f64,
+    /// The safety floor engages when the constant deceleration needed
+    /// exceeds this share of the plan's `A_max` (the pattern itself needs
+    /// up to 0.89 of it).
+    pub floor_engage: f64,
+    /// The floor asks for this much more deceleration than needed.
+    pub floor_margin: f64,
+    /// The gap must stay within this while at rest to enter Holding, m.
+    pub rest_gap_tol_m: f64,
+    /// Deceleration to spare in the hold current, m/s^2.
+    pub hold_margin_mps2: f64,
+    /// Added to the hold current each cycle the car moves while Holding, A.
+    pub hold_step_a: f64,
+    /// The brake model's calibration and priors.
+    pub brake: BrakeModelConfig,
     /// The feedforward network.
     pub network: NetworkConfig,
     /// The control law (default: the paper's FEL).
@@ -144,10 +214,27 @@ impl Default for ControllerConfig {
             v_stopped_mps: 0.05,
             stop_confirm_s: 0.5,
             hold_enabled: true,
-            i_hold_a: 1.0,
+            i_hold_a: 0.6,
             i_fallback_a: 1.0,
             accel_override_pct: 5.0,
             v_sensor_min_mps: 3.0 / 3.6,
+            gap_feedback: true,
+            kx_per_s: 0.5,
+            learn_gain_max: 0.05,
+            clock_rate_max: 2.0,
+            radar_jump_m: 1.0,
+            radar_confirm_s: 0.2,
+            replan_tol_m: 0.3,
+            lead_decel_min_mps2: 0.5,
+            lead_confirm_s: 0.0,
+            pos_term_max_mps: 0.5,
+            a_capacity_share: 0.8,
+            floor_engage: 1.0,
+            floor_margin: 0.2,
+            rest_gap_tol_m: 0.05,
+            hold_margin_mps2: 0.5,
+            hold_step_a: 0.1,
+            brake: BrakeModelConfig::default(),
             network: NetworkConfig::default(),
             law: ControlLaw::Fel,
         }
@@ -165,6 +252,7 @@ impl Check<'_> {
             key: format!("{}{key}", self.prefix),
             value: value.to_string(),
             reason,
+            range: None,
         });
     }
     fn positive(&mut self, key: &str, v: f64) {
@@ -182,6 +270,17 @@ impl Check<'_> {
             self.push(key, v, reason);
         }
     }
+    /// `v` finite and within [lo, hi]; the message names the range.
+    fn within(&mut self, key: &str, v: f64, lo: f64, hi: f64) {
+        if !(v.is_finite() && (lo..=hi).contains(&v)) {
+            self.errors.push(ConfigError {
+                key: format!("{}{key}", self.prefix),
+                value: v.to_string(),
+                reason: "out of range",
+                range: Some((lo, hi)),
+            });
+        }
+    }
 }
 
 impl ControllerConfig {
@@ -192,7 +291,6 @@ impl ControllerConfig {
             prefix,
             errors: Vec::new(),
         };
-        c.non_negative("kp_a_per_mps", self.kp_a_per_mps);
         c.non_negative("eta", self.eta);
         c.at_most(
             "eta",
@@ -215,7 +313,6 @@ impl ControllerConfig {
             5.0,
             "must be at most 5 A, the BRAKE_CMD range",
         );
-        c.positive("slew_a_per_s", self.slew_a_per_s);
         c.positive("a_max_mps2", self.a_max_mps2);
         c.positive("a_emergency_mps2", self.a_emergency_mps2);
         if self.a_emergency_mps2 < self.a_max_mps2 {
@@ -239,8 +336,37 @@ impl ControllerConfig {
         }
         c.non_negative("lead_stopped_mps", self.lead_stopped_mps);
         c.non_negative("v_engage_min_mps", self.v_engage_min_mps);
-        c.non_negative("v_stopped_mps", self.v_stopped_mps);
-        c.non_negative("stop_confirm_s", self.stop_confirm_s);
+        // Holding is entered on evidence gathered over this window: shorter
+        // than two cycles is no evidence, longer than 5 s never holds.
+        c.within("stop_confirm_s", self.stop_confirm_s, 0.2, 5.0);
+        // A slower slew cannot reach full braking in time (8.3 m/s to rest
+        // takes about 4 s at 0.2 G; 1 A/s gives 2 A in 2 s).
+        c.within("slew_a_per_s", self.slew_a_per_s, 1.0, 100.0);
+        c.within("kp_a_per_mps", self.kp_a_per_mps, 0.0, 10.0);
+        c.within("kx_per_s", self.kx_per_s, 0.0, 2.0);
+        c.within("learn_gain_max", self.learn_gain_max, 0.001, 0.5);
+        c.within("clock_rate_max", self.clock_rate_max, 1.0, 5.0);
+        c.within("radar_jump_m", self.radar_jump_m, 0.1, 10.0);
+        c.within("radar_confirm_s", self.radar_confirm_s, 0.0, 1.0);
+        c.within("replan_tol_m", self.replan_tol_m, 0.05, 10.0);
+        c.within("lead_decel_min_mps2", self.lead_decel_min_mps2, 0.1, 5.0);
+        c.within("lead_confirm_s", self.lead_confirm_s, 0.0, 2.0);
+        c.within("pos_term_max_mps", self.pos_term_max_mps, 0.0, 5.0);
+        c.within("a_capacity_share", self.a_capacity_share, 0.3, 1.0);
+        c.within("floor_engage", self.floor_engage, 0.9, 2.0);
+        c.within("floor_margin", self.floor_margin, 0.0, 1.0);
+        c.within("rest_gap_tol_m", self.rest_gap_tol_m, 0.01, 0.5);
+        c.within("hold_margin_mps2", self.hold_margin_mps2, 0.0, 5.0);
+        c.within("hold_step_a", self.hold_step_a, 0.01, 1.0);
+        c.within("v_stopped_mps", self.v_stopped_mps, 0.0, 0.5);
+        c.within("i_fallback_a", self.i_fallback_a, 0.5, 5.0);
+        let b = &self.brake;
+        c.within("brake.mpa_per_a", b.mpa_per_a, 0.1, 100.0);
+        c.within("brake.i_threshold_a", b.i_threshold_a, 0.0, 2.0);
+        c.within("brake.hysteresis_a", b.hysteresis_a, 0.0, 1.0);
+        c.within("brake.decel_per_mpa", b.decel_per_mpa, 0.01, 20.0);
+        c.within("brake.decel_off_mps2", b.decel_off_mps2, -3.0, 3.0);
+        c.within("brake.forgetting", b.forgetting, 0.8, 1.0);
         for (key, v) in [
             ("i_hold_a", self.i_hold_a),
             ("i_fallback_a", self.i_fallback_a),

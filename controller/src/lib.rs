@@ -12,6 +12,14 @@
 //!   (eqn 2), inside a supervisor (Standby, Armed, Braking, Holding, Fault)
 //!   and an output guard (clamp, slew limit, no NaN).
 //!
+//! Beyond the paper, each a small module with its own tests, the loop is
+//! closed on the radar down to rest: [`estimate`] (speed below the wheels'
+//! cut-off, the gap, where a braking lead will stop), [`plan`] (the pattern
+//! re-anchored to the measured distance), [`brake_model`] (the brake's
+//! inverse, learned online), [`floor`] (a safety floor independent of the
+//! network), [`stop`] (the terminal phase and Holding on evidence),
+//! [`law`] and [`guard`].
+//!
 //! Nothing here does I/O or reads a clock: the caller passes the inputs and
 //! the cycle time, and [`Controller::step`] returns every internal term so
 //! that it can be logged. `step` does not allocate.
@@ -21,19 +29,31 @@
 //! let mut c = Controller::new(ControllerConfig::default());
 //! let driver = Some(DriverInputs { armed: true, ..Default::default() });
 //! let v = 30.0 / 3.6;
-//! let lead = Some(LeadInput { valid: true, dist_m: 43.0, v_rel_mps: -v });
-//! let inputs = Inputs { wheel_speeds_mps: Some([v; 4]), lead, driver, ..Default::default() };
-//! c.step(&inputs, 0.1); // Standby -> Armed
-//! let out = c.step(&inputs, 0.1); // Armed -> Braking, planned over 40 m
+//! let at = |dist_m| Inputs {
+//!     wheel_speeds_mps: Some([v; 4]),
+//!     lead: Some(LeadInput { valid: true, dist_m, v_rel_mps: -v }),
+//!     driver,
+//!     ..Default::default()
+//! };
+//! c.step(&at(43.0), 0.1); // Standby -> Armed
+//! // Armed -> Braking, planned to 3 m behind the stopped lead.
+//! let out = c.step(&at(43.0 - 0.1 * v), 0.1);
 //! assert_eq!(out.state, can_defs::CtrlState::Braking);
-//! assert!((out.l_s_m - 40.0).abs() < 1e-9);
+//! assert!((out.l_s_m - (40.0 - 0.1 * v)).abs() < 1e-9);
 //! ```
 #![deny(missing_docs)]
 
+pub mod brake_model;
 pub mod config;
+pub mod estimate;
+pub mod floor;
+pub mod guard;
+pub mod law;
 pub mod network;
 pub mod node;
 pub mod pattern;
+pub mod plan;
+pub mod stop;
 mod supervisor;
 
 pub use can_defs::{CtrlState, FaultCode};
@@ -41,4 +61,4 @@ pub use config::{ConfigError, ControlLaw, ControllerConfig, G_MPS2, NetworkConfi
 pub use network::{Network, WeightsError, WeightsFile};
 pub use node::{ControlNode, CycleOutput, Freshness, NodeConfig, RxCounters, Verdict};
 pub use pattern::{Pattern, PatternError, PatternPoint};
-pub use supervisor::{Controller, DriverInputs, Flags, Inputs, LeadInput, Outputs};
+pub use supervisor::{Controller, DriverInputs, Flags, GapTerms, Inputs, LeadInput, Outputs};

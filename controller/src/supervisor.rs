@@ -1,22 +1,44 @@
-//! The controller: supervisor state machine, feedback-error learning
-//! (eqns 1-2) and the output guard, as one pure `step`.
+//! The controller: one pure `step` a cycle, as a short pipeline (after
+//! Autoware's longitudinal controller):
 //!
-//! States: Standby (driver in control) -> Armed (waiting for a stopped lead
-//! vehicle within planning range) -> Braking (following the minimum-jerk
-//! pattern planned from the measured speed and the lead distance minus the
-//! stop gap) -> Holding (stopped, holding the car on a grade). The brake or
-//! accelerator pedal, or disarming, hands control back to the driver from any
-//! state. Fault is entered on lost inputs, an infeasible stop or an I/O fault
-//! reported by the caller; a fault entered while the controller was braking
-//! commands the fallback current until the driver takes over, one entered
-//! while it was not braking clears with its cause.
+//! 1. get the control data: inputs checked, the estimate of speed, gap and
+//!    the lead's stop point updated ([`crate::estimate`]), the brake model
+//!    fed ([`crate::brake_model`]);
+//! 2. update the state (Standby, Armed, Braking, Holding, Fault);
+//! 3. compute the command: in Braking the pattern re-planned or tied to
+//!    the radar ([`crate::plan`]), eqns 1-2 or a baseline
+//!    ([`crate::law`]), the safety floor ([`crate::floor`]) and the
+//!    terminal phase ([`crate::stop`]); in Holding the hold current;
+//! 4. filter: the output guard ([`crate::guard`]), then learning.
+//!
+//! States: Standby (driver in control) -> Armed (waiting for a lead that
+//! has stopped, or is braking to a stop, within planning range) -> Braking
+//! (following the minimum-jerk pattern to the stop point `gap` behind where
+//! the lead comes to rest) -> Holding (at rest on evidence, holding the car
+//! on its grade). The brake or accelerator pedal, or disarming, hands
+//! control back to the driver from any state. Fault is entered on lost
+//! inputs, a stop point already too close, or an I/O fault reported by the
+//! caller; a fault entered while the controller was braking commands the
+//! fallback current (full braking when the stop point is too close) until
+//! the driver takes over, one entered while it was not braking clears with
+//! its cause.
+//!
+//! With `gap_feedback = false` it is the paper's controller: planned once
+//! from the distance at engagement, tracked on the wheel speed alone,
+//! Holding on a timer; the experiments use it to reproduce the paper.
 
 use can_defs::{CtrlState, FaultCode};
-use nalgebra::Vector2;
 
+use crate::brake_model::BrakeModel;
 use crate::config::{ControlLaw, ControllerConfig};
+use crate::estimate::{Estimate, Estimator, GapSource, SpeedSource};
+use crate::floor::{FloorOut, floor};
+use crate::guard::guard;
+use crate::law::{self, PidState};
 use crate::network::Network;
-use crate::pattern::{Pattern, PatternError, PatternPoint};
+use crate::pattern::{Pattern, PatternPoint};
+use crate::plan::Plan;
+use crate::stop::Terminal;
 
 /// The lead object as the radar reports it.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -50,7 +72,7 @@ pub struct Inputs {
     pub lead: Option<LeadInput>,
     /// The driver's controls.
     pub driver: Option<DriverInputs>,
-    /// Measured brake pressure, Pa (logged, not used by the control law).
+    /// Measured brake pressure, Pa (feeds the brake model).
     pub brake_pressure_pa: Option<f64>,
     /// A fault the I/O layer found (bus-off, interface down); `None` if none.
     pub io_fault: Option<FaultCode>,
@@ -71,6 +93,40 @@ pub struct Flags {
     pub update_refused: bool,
     /// An input was present but not finite or out of range, and was ignored.
     pub input_rejected: bool,
+    /// The safety floor raised the command.
+    pub floor_active: bool,
+    /// Even full braking gives less than the stop needs, by the brake model.
+    pub beyond_capacity: bool,
+    /// The gap is dead-reckoned: the radar is stale or implausible.
+    pub radar_odometry: bool,
+    /// A radar reading was rejected as implausible.
+    pub radar_rejected: bool,
+    /// The terminal phase limited the command (it was not let fall).
+    pub terminal_hold: bool,
+}
+
+/// The gap feedback's terms of one step, for the log.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct GapTerms {
+    /// The estimate of speed, gap and lead.
+    pub est: Estimate,
+    /// Distance to the stop point (`gap` behind the lead's stop point), m
+    /// (NaN when none).
+    pub r_stop_m: f64,
+    /// Position error `r_d - r`, m (positive: closer than the pattern).
+    pub pos_error_m: f64,
+    /// The safety floor.
+    pub floor: FloorOut,
+    /// Brake model: deceleration per MPa, m/s^2.
+    pub brake_decel_per_mpa: f64,
+    /// Brake model: deceleration with the brake off, m/s^2.
+    pub brake_decel_off_mps2: f64,
+    /// Brake model: deceleration at `i_max`, m/s^2.
+    pub capacity_mps2: f64,
+    /// Hold current, A (0 outside Holding).
+    pub i_hold_a: f64,
+    /// In the terminal phase.
+    pub terminal: bool,
 }
 
 /// Everything one step computed.
@@ -86,7 +142,7 @@ pub struct Outputs {
     pub i_cmd_a: f64,
     /// Feedforward term `F(V_d, G_d; W)`, A.
     pub i_ff_a: f64,
-    /// Feedback term `I_fb = K_p (V_v - V_d)`, A.
+    /// Feedback term `I_fb = K_p e`, A (`e` with the position term).
     pub i_fb_a: f64,
     /// Measured speed `V_v` (mean of the wheels), m/s; NaN when none.
     pub v_meas_mps: f64,
@@ -106,16 +162,8 @@ pub struct Outputs {
     pub learning: bool,
     /// Conditions of this step.
     pub flags: Flags,
-}
-
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct Plan {
-    pattern: Pattern,
-    t_s: f64,
-    stopped_s: f64,
-    /// PID baseline: the integral of the velocity error, m, and the last error.
-    e_int_m: f64,
-    e_prev_mps: Option<f64>,
+    /// The gap feedback's terms.
+    pub gap: GapTerms,
 }
 
 /// The felbrake controller. `step` is pure: no I/O, no clock, no allocation.
@@ -128,12 +176,23 @@ pub struct Controller {
     /// The active fault commands the fallback current.
     fallback: bool,
     plan: Option<Plan>,
+    /// Paper mode: how long the car has been stopped after the pattern.
+    stopped_s: f64,
+    pid: PidState,
+    est: Estimator,
+    brake: BrakeModel,
+    terminal: Terminal,
+    floor_active: bool,
+    /// The current held while Holding, A.
+    i_hold_a: f64,
+    /// Distance travelled by the speed estimate, m (odometry).
+    s_trav_m: f64,
+    /// Pressure of the previous cycle, MPa.
+    p_prev_mpa: Option<f64>,
+    /// The previous cycle's speed came from the wheels.
+    est_prev_wheels: bool,
     i_prev_a: f64,
     updates: u64,
-}
-
-fn finite(v: f64) -> Option<f64> {
-    v.is_finite().then_some(v)
 }
 
 impl Controller {
@@ -152,6 +211,16 @@ impl Controller {
             fault: FaultCode::None,
             fallback: false,
             plan: None,
+            stopped_s: 0.0,
+            pid: PidState::default(),
+            est: Estimator::new(),
+            brake: BrakeModel::new(cfg.brake),
+            terminal: Terminal::new(),
+            floor_active: false,
+            i_hold_a: 0.0,
+            s_trav_m: 0.0,
+            p_prev_mpa: None,
+            est_prev_wheels: false,
             i_prev_a: 0.0,
             updates: 0,
         }
@@ -189,6 +258,10 @@ impl Controller {
     pub fn pattern(&self) -> Option<&Pattern> {
         self.plan.as_ref().map(|p| &p.pattern)
     }
+    /// The brake model as learned so far.
+    pub fn brake_model(&self) -> &BrakeModel {
+        &self.brake
+    }
 
     /// Back to Standby with the command released, keeping the weights and
     /// the count of updates.
@@ -198,17 +271,14 @@ impl Controller {
         self.updates = updates;
     }
 
-    fn normalise(&self, p: &PatternPoint) -> Vector2<f64> {
-        let n = &self.cfg.network;
-        Vector2::new(
-            (p.v_mps / n.v_norm_mps).clamp(0.0, 1.0),
-            (p.a_mps2 / n.g_norm_mps2).clamp(0.0, 1.0),
-        )
-    }
-
     /// The feedforward current `F(V_d, G_d; W)` for a pattern point, A.
     pub fn feedforward_a(&self, p: &PatternPoint) -> f64 {
-        self.cfg.network.output_scale_a * self.net.forward(self.normalise(p)).y
+        self.cfg.network.output_scale_a * self.net.forward(law::normalise(&self.cfg, p)).y
+    }
+
+    #[cfg(test)]
+    fn normalise(&self, p: &PatternPoint) -> nalgebra::Vector2<f64> {
+        law::normalise(&self.cfg, p)
     }
 
     fn enter_fault(&mut self, code: FaultCode, fallback: bool) {
@@ -223,22 +293,22 @@ impl Controller {
         }
     }
 
-    fn plan(&self, v_mps: f64, lead: &LeadInput) -> Result<(Pattern, bool), PatternError> {
-        let l_s = lead.dist_m - self.cfg.stop_gap_m;
-        if l_s < self.cfg.plan_min_m {
-            return Err(PatternError::Infeasible {
-                a_max_mps2: self.cfg.a_max_mps2,
-                a_required_mps2: f64::INFINITY,
-            });
-        }
-        match Pattern::new(v_mps, self.cfg.a_max_mps2, l_s) {
-            Ok(p) => Ok((p, false)),
-            Err(PatternError::Infeasible {
-                a_required_mps2, ..
-            }) if a_required_mps2 <= self.cfg.a_emergency_mps2 => {
-                Pattern::new(v_mps, a_required_mps2, l_s).map(|p| (p, true))
-            }
-            Err(e) => Err(e),
+    fn start_braking(&mut self, plan: Plan, flags: &mut Flags) {
+        flags.a_max_raised = plan.raised;
+        self.plan = Some(plan.starting_at(self.s_trav_m));
+        self.stopped_s = 0.0;
+        self.pid = PidState::default();
+        self.terminal = Terminal::new();
+        self.floor_active = false;
+        self.state = CtrlState::Braking;
+    }
+
+    /// Distance to the stop point by the estimate, m (NaN when none).
+    fn r_stop(&self, e: &Estimate) -> f64 {
+        if e.lead_stop_m.is_finite() {
+            e.lead_stop_m - self.cfg.stop_gap_m
+        } else {
+            f64::NAN
         }
     }
 
@@ -251,7 +321,8 @@ impl Controller {
         };
         let mut flags = Flags::default();
 
-        // Inputs that are present but unusable count as absent.
+        // 1. Control data. Inputs that are present but unusable count as
+        //    absent.
         let v_meas = inp.wheel_speeds_mps.and_then(|w| {
             let ok = w.iter().all(|v| v.is_finite() && *v >= 0.0);
             flags.input_rejected |= !ok;
@@ -267,12 +338,38 @@ impl Controller {
             flags.input_rejected |= !ok;
             ok
         });
+        let pressure_mpa = inp.brake_pressure_pa.and_then(|p| {
+            let ok = p.is_finite();
+            flags.input_rejected |= !ok;
+            ok.then_some(p * 1e-6)
+        });
+        let braking_now = matches!(self.state, CtrlState::Braking | CtrlState::Holding);
+        let est = self.est.update(&self.cfg, v_meas, lead, braking_now, dt);
+        self.observe_brake(&est, pressure_mpa);
+        if est.v_mps.is_finite() {
+            self.s_trav_m += est.v_mps * dt;
+        }
+        flags.radar_rejected = est.radar_rejected;
+        flags.radar_odometry = braking_now && est.gap_source == GapSource::Odometry;
+
+        // 2. The state.
         let takeover = driver
             .map(|d| !d.armed || d.brake_pedal || d.accel_pedal_pct > self.cfg.accel_override_pct);
+        self.transition(
+            v_meas,
+            driver,
+            lead,
+            &est,
+            takeover,
+            inp.io_fault,
+            dt,
+            &mut flags,
+        );
+        if self.state == CtrlState::Standby {
+            self.est.forget_lead();
+        }
 
-        self.transition(v_meas, driver, lead, takeover, inp.io_fault, dt, &mut flags);
-
-        // The command for the state reached.
+        // 3. The command for the state reached.
         let mut out = Outputs {
             state: self.state,
             fault: if self.state == CtrlState::Fault {
@@ -293,26 +390,74 @@ impl Controller {
             l_s_m: 0.0,
             learning: false,
             flags,
+            gap: GapTerms {
+                est,
+                r_stop_m: self.r_stop(&est),
+                pos_error_m: 0.0,
+                floor: FloorOut::default(),
+                brake_decel_per_mpa: self.brake.decel_per_mpa(),
+                brake_decel_off_mps2: self.brake.decel_off_mps2(),
+                capacity_mps2: self.brake.capacity_mps2(self.cfg.i_max_a),
+                i_hold_a: 0.0,
+                terminal: false,
+            },
         };
+        let mut pending = None;
         let target = match self.state {
             CtrlState::Standby | CtrlState::Armed => None,
-            CtrlState::Fault => self.fallback.then_some(self.cfg.i_fallback_a),
-            CtrlState::Holding => Some(self.cfg.i_hold_a),
-            CtrlState::Braking => Some(self.braking(v_meas, dt, &mut out)),
+            CtrlState::Fault => self.fallback.then_some(
+                if self.fault == FaultCode::PatternInfeasible && self.cfg.gap_feedback {
+                    self.cfg.i_max_a
+                } else {
+                    self.cfg.i_fallback_a
+                },
+            ),
+            CtrlState::Holding => Some(self.holding(&est, &mut out)),
+            CtrlState::Braking => Some(self.braking(v_meas, &est, dt, &mut out, &mut pending)),
         };
+
+        // 4. Filter, then learn from what was sent.
         match target {
             // Released: handed back to the driver, at once.
             None => self.i_prev_a = 0.0,
             Some(i) => {
                 out.request = true;
-                out.i_cmd_a = self.guard(i, dt, &mut out.flags);
+                out.i_cmd_a = guard(
+                    i,
+                    self.i_prev_a,
+                    self.cfg.i_max_a,
+                    self.cfg.slew_a_per_s,
+                    dt,
+                    &mut out.flags,
+                );
+                self.i_prev_a = out.i_cmd_a;
             }
         }
-        out.flags.a_max_raised = out.flags.a_max_raised
-            || self
-                .plan
-                .is_some_and(|p| p.pattern.a_max_mps2() > self.cfg.a_max_mps2);
+        if let Some(l) = pending {
+            if law::learn(&self.cfg, &mut self.net, &l) {
+                out.learning = true;
+                self.updates += 1;
+            } else {
+                out.flags.update_refused = true;
+            }
+        }
+        out.flags.a_max_raised |= self.plan.is_some_and(|p| p.raised);
         out
+    }
+
+    /// Feeds the brake model: the mean pressure over the cycle against the
+    /// deceleration the wheels measured over it, while armed or braking
+    /// (the driver's own braking and throttle are not the car's model).
+    fn observe_brake(&mut self, est: &Estimate, p_mpa: Option<f64>) {
+        let engaged = matches!(self.state, CtrlState::Armed | CtrlState::Braking);
+        if let (true, Some(p), Some(p_prev)) = (engaged, p_mpa, self.p_prev_mpa)
+            && est.v_source == SpeedSource::Wheels
+            && self.est_prev_wheels
+        {
+            self.brake.observe(0.5 * (p + p_prev), est.decel_mps2);
+        }
+        self.p_prev_mpa = p_mpa;
+        self.est_prev_wheels = est.v_source == SpeedSource::Wheels;
     }
 
     #[allow(clippy::too_many_arguments)]
@@ -321,6 +466,7 @@ impl Controller {
         v_meas: Option<f64>,
         driver: Option<DriverInputs>,
         lead: Option<LeadInput>,
+        est: &Estimate,
         takeover: Option<bool>,
         io_fault: Option<FaultCode>,
         dt: f64,
@@ -354,31 +500,36 @@ impl Controller {
                 if driver.is_none() {
                     return self.enter_fault(FaultCode::DriverInputStale, false);
                 }
-                let Some(l) = lead.filter(|l| l.valid) else {
+                if v < self.cfg.v_engage_min_mps {
                     return;
-                };
-                let lead_speed = v + l.v_rel_mps;
-                let in_range = l.dist_m - self.cfg.stop_gap_m <= self.cfg.plan_range_m;
-                if lead_speed.abs() <= self.cfg.lead_stopped_mps
-                    && in_range
-                    && v >= self.cfg.v_engage_min_mps
-                {
-                    match self.plan(v, &l) {
-                        Ok((pattern, raised)) => {
-                            flags.a_max_raised = raised;
-                            self.plan = Some(Plan {
-                                pattern,
-                                t_s: 0.0,
-                                stopped_s: 0.0,
-                                e_int_m: 0.0,
-                                e_prev_mps: None,
-                            });
-                            self.state = CtrlState::Braking;
-                        }
-                        // Moving towards a stopped car that we cannot stop
-                        // short of: brake with the fallback all the same.
-                        Err(_) => self.enter_fault(FaultCode::PatternInfeasible, true),
+                }
+                let planned = if self.cfg.gap_feedback {
+                    // A lead that has stopped, or is braking to a stop, with
+                    // its stop point in range, seen by the radar now.
+                    let r = self.r_stop(est);
+                    if est.gap_source != GapSource::Radar || r.is_nan() || r > self.cfg.plan_range_m
+                    {
+                        return;
                     }
+                    let cap = self.brake.capacity_mps2(self.cfg.i_max_a);
+                    Plan::new(&self.cfg, est.v_mps, r, cap)
+                } else {
+                    let Some(l) = lead.filter(|l| l.valid) else {
+                        return;
+                    };
+                    let l_s = l.dist_m - self.cfg.stop_gap_m;
+                    if (v + l.v_rel_mps).abs() > self.cfg.lead_stopped_mps
+                        || l_s > self.cfg.plan_range_m
+                    {
+                        return;
+                    }
+                    Plan::paper(&self.cfg, v, l_s)
+                };
+                match planned {
+                    Ok(plan) => self.start_braking(plan, flags),
+                    // Moving towards a stopped car that we cannot stop
+                    // short of: brake all the same.
+                    Err(_) => self.enter_fault(FaultCode::PatternInfeasible, true),
                 }
             }
             CtrlState::Braking | CtrlState::Holding => {
@@ -388,19 +539,30 @@ impl Controller {
                 if driver.is_none() {
                     return self.enter_fault(FaultCode::DriverInputStale, true);
                 }
-                if self.state == CtrlState::Braking
-                    && self.cfg.hold_enabled
-                    && let (Some(plan), Some(v)) = (self.plan.as_mut(), v_meas)
-                {
+                if self.state != CtrlState::Braking || !self.cfg.hold_enabled {
+                    return;
+                }
+                let rest = if self.cfg.gap_feedback {
+                    self.terminal.at_rest(&self.cfg, est, dt)
+                } else if let (Some(plan), Some(v)) = (self.plan, v_meas) {
+                    // The paper's controller: on a timer after the pattern.
                     let done = plan.t_s >= plan.pattern.duration_s();
                     if done && v <= self.cfg.v_stopped_mps {
-                        plan.stopped_s += dt;
+                        self.stopped_s += dt;
                     } else {
-                        plan.stopped_s = 0.0;
+                        self.stopped_s = 0.0;
                     }
-                    if plan.stopped_s >= self.cfg.stop_confirm_s {
-                        self.state = CtrlState::Holding;
-                    }
+                    self.stopped_s >= self.cfg.stop_confirm_s
+                } else {
+                    false
+                };
+                if rest {
+                    self.state = CtrlState::Holding;
+                    self.i_hold_a = if self.cfg.gap_feedback {
+                        Terminal::hold_current(&self.cfg, &self.brake, self.i_prev_a)
+                    } else {
+                        self.cfg.i_hold_a
+                    };
                 }
             }
             CtrlState::Fault => {
@@ -419,11 +581,60 @@ impl Controller {
         }
     }
 
-    /// Eqns 1-2 for one Braking cycle: returns the unguarded command and
-    /// fills in the terms; learns when allowed.
-    fn braking(&mut self, v_meas: Option<f64>, dt: f64, out: &mut Outputs) -> f64 {
+    /// Holding: the hold current, raised while the car is seen to move.
+    fn holding(&mut self, est: &Estimate, out: &mut Outputs) -> f64 {
+        if self.cfg.gap_feedback && (est.v_mps.is_nan() || est.v_mps.abs() > self.cfg.v_stopped_mps)
+        {
+            self.i_hold_a = (self.i_hold_a + self.cfg.hold_step_a).min(self.cfg.i_max_a);
+        }
+        out.gap.i_hold_a = self.i_hold_a;
+        self.i_hold_a
+    }
+
+    /// One Braking cycle: returns the unguarded command, fills in the terms,
+    /// and leaves in `pending` the learning step if one is allowed.
+    fn braking(
+        &mut self,
+        v_meas: Option<f64>,
+        est: &Estimate,
+        dt: f64,
+        out: &mut Outputs,
+        pending: &mut Option<law::LawOut>,
+    ) -> f64 {
+        let gap_mode = self.cfg.gap_feedback;
+        let r = out.gap.r_stop_m;
+        // Re-planned while coasting through T0 if the stop point moved:
+        // continuous there.
+        if gap_mode
+            && let Some(plan) = self.plan
+            && plan.coasting()
+            && r.is_finite()
+        {
+            let moved = plan.stop_point_moved_m(self.s_trav_m, r);
+            if moved.abs() > self.cfg.replan_tol_m
+                && let Ok(new) =
+                    plan.replanned(&self.cfg, moved, self.brake.capacity_mps2(self.cfg.i_max_a))
+            {
+                self.plan = Some(new);
+            }
+        }
+        if gap_mode && let Some(plan) = self.plan.as_mut() {
+            plan.reanchor(r, dt, self.cfg.clock_rate_max);
+        }
         let Some(plan) = self.plan else { return 0.0 };
-        let p = plan.pattern.at(plan.t_s);
+        let mut p = plan.pattern.at(plan.t_s);
+        // The brake can only add deceleration: where the car slows by
+        // itself (an upgrade, the clutch out) faster than the end of the
+        // pattern asks, the reference is the speed from which it coasts
+        // exactly to the stop point, sqrt(2 c r).
+        let c = self.brake.decel_off_mps2();
+        if gap_mode && c > 0.0 && r.is_finite() {
+            let v_coast = (2.0 * c * r.max(0.0)).sqrt();
+            if v_coast > p.v_mps {
+                p.v_mps = v_coast;
+                p.a_mps2 = p.a_mps2.max(c);
+            }
+        }
         out.v_des_mps = p.v_mps;
         out.a_des_mps2 = p.a_mps2;
         out.s_des_m = p.s_m;
@@ -431,88 +642,118 @@ impl Controller {
         out.a_max_mps2 = plan.pattern.a_max_mps2();
         out.l_s_m = plan.pattern.l_s_m();
 
-        let scale = self.cfg.network.output_scale_a;
-        let fw = self.net.forward(self.normalise(&p));
-        // Below the sensors' cut-off the reading is 0 whatever the speed:
-        // assume the pattern is followed as far as the cut-off allows.
-        let below_cutoff = self.cfg.v_sensor_min_mps > 0.0 && v_meas == Some(0.0);
-        let v = match v_meas {
-            Some(_) if below_cutoff => p.v_mps.min(self.cfg.v_sensor_min_mps),
-            Some(v) => v,
-            None => p.v_mps,
+        // The velocity error, with the position term in gap mode.
+        let cut = self.cfg.v_sensor_min_mps;
+        let (v, below_cutoff) = if gap_mode {
+            let v = if est.v_mps.is_finite() {
+                est.v_mps
+            } else {
+                p.v_mps
+            };
+            (v, est.v_source != SpeedSource::Wheels)
+        } else {
+            // The paper's controller: below the cut-off the reading is 0
+            // whatever the speed; assume the pattern is followed as far as
+            // the cut-off allows.
+            let below = cut > 0.0 && v_meas == Some(0.0);
+            let v = match v_meas {
+                Some(_) if below => p.v_mps.min(cut),
+                Some(v) => v,
+                None => p.v_mps,
+            };
+            (v, below)
         };
-        let e = v - p.v_mps;
-        let mut i_fb = self.cfg.kp_a_per_mps * e;
-        let i_ff = match self.cfg.law {
-            ControlLaw::Fel => match finite(scale * fw.y) {
-                Some(i) => i,
-                None => {
-                    out.flags.nan_fallback = true;
-                    0.0
-                }
-            },
-            ControlLaw::FeedbackOnly => 0.0,
-            ControlLaw::Pid {
-                ki_a_per_m,
-                kd_a_per_mps2,
-            } => {
-                if let Some(plan) = self.plan.as_mut() {
-                    let de = plan.e_prev_mps.map_or(0.0, |ep| (e - ep) / dt.max(1e-6));
-                    let trial = i_fb + ki_a_per_m * (plan.e_int_m + e * dt) + kd_a_per_mps2 * de;
-                    // Anti-windup: integrate only while not pushing further
-                    // into a saturated command.
-                    let saturating =
-                        (trial < 0.0 && e < 0.0) || (trial > self.cfg.i_max_a && e > 0.0);
-                    if !saturating {
-                        plan.e_int_m += e * dt;
-                    }
-                    plan.e_prev_mps = Some(e);
-                    i_fb += ki_a_per_m * plan.e_int_m + kd_a_per_mps2 * de;
-                }
-                0.0
+        let mut e = v - p.v_mps;
+        if gap_mode && r.is_finite() {
+            out.gap.pos_error_m = plan.position_error_m(r);
+            let m = self.cfg.pos_term_max_mps;
+            e += (self.cfg.kx_per_s * out.gap.pos_error_m).clamp(-m, m);
+        }
+        let mut terms = law::command(&self.cfg, &self.net, &mut self.pid, &p, e, dt);
+        // felbrake's feedforward: the brake model's inverse of G_d (learned
+        // online from pressure and deceleration, so it follows the load and
+        // the grade within seconds) plus the network's F, which learns what
+        // the model misses (the hysteresis, the lags, the pattern's shape).
+        // The network learns only above the wheels' cut-off, so at the end
+        // of the stop it extrapolates: its share fades out over V_d from two
+        // cut-offs down to one.
+        let mut net_share = 1.0;
+        if gap_mode && self.cfg.law == ControlLaw::Fel {
+            if cut > 0.0 {
+                net_share = ((p.v_mps - cut) / cut).clamp(0.0, 1.0);
             }
-        };
-        let i_fb = finite(i_fb).unwrap_or(0.0);
-        out.i_fb_a = i_fb;
-        out.i_ff_a = i_ff;
-        let raw = i_ff + i_fb;
+            // The branch of the hysteresis the pattern drives the actuator
+            // along: rising until the peak deceleration, falling after.
+            let rising = plan.t_s <= plan.pattern.t0_s() + plan.pattern.t1_s();
+            let i_model = if rising {
+                self.brake.current_for(p.a_mps2)
+            } else {
+                self.brake.current_for_falling(p.a_mps2)
+            };
+            terms.i_ff_a = net_share * terms.i_ff_a + i_model;
+        }
+        out.flags.nan_fallback = terms.nan_fallback;
+        out.i_fb_a = terms.i_fb_a;
+        out.i_ff_a = terms.i_ff_a;
+        let raw = terms.i_ff_a + terms.i_fb_a;
+        let mut i = raw;
+
+        if gap_mode {
+            // The safety floor, then the terminal phase.
+            let f = floor(
+                &self.cfg,
+                &self.brake,
+                v,
+                r,
+                raw,
+                plan.pattern.a_max_mps2(),
+                self.floor_active,
+            );
+            self.floor_active = f.active;
+            out.gap.floor = f;
+            out.flags.floor_active = f.active;
+            out.flags.beyond_capacity = f.active && f.beyond_capacity;
+            if f.active {
+                i = i.max(f.i_floor_a);
+            }
+            let over = plan.t_s >= plan.pattern.duration_s();
+            let t = Terminal::limit(&self.cfg, &self.brake, est, r, i, self.i_prev_a, over);
+            out.gap.terminal = t.active;
+            out.flags.terminal_hold = t.raised;
+            i = t.i_a;
+        }
 
         // Learning frozen where it would push further into saturation: below
         // 0 the brake cannot release any more, above i_max it cannot press
-        // harder (the paper's unstable "negative pressure" learning).
+        // harder (the paper's unstable "negative pressure" learning); and,
+        // with the gap feedback, wherever the command is not the law's own
+        // or the error is not a measured one.
+        let i_fb = terms.i_fb_a;
         let pushes_into_saturation =
             (raw < 0.0 && i_fb < 0.0) || (raw > self.cfg.i_max_a && i_fb > 0.0);
+        let not_the_laws = gap_mode
+            && (net_share < 1.0
+                || out.gap.floor.active
+                || out.gap.terminal
+                || out.flags.input_rejected
+                || est.radar_rejected
+                || est.gap_source != GapSource::Radar);
         let may_learn = self.cfg.learning
             && self.cfg.law == ControlLaw::Fel
-            && !out.flags.nan_fallback
+            && !terms.nan_fallback
             && !pushes_into_saturation
             && !below_cutoff
+            && !not_the_laws
             && self.cfg.eta > 0.0;
         if may_learn {
-            let g = self.net.gradient(&fw);
-            if self.net.apply(&g, self.cfg.eta * scale * i_fb) {
-                out.learning = true;
-                self.updates += 1;
-            } else {
-                out.flags.update_refused = true;
-            }
+            *pending = Some(terms);
         }
-        if let Some(plan) = self.plan.as_mut() {
+        if let Some(plan) = self.plan.as_mut()
+            && !gap_mode
+        {
             plan.t_s += dt;
         }
-        raw
-    }
-
-    /// Clamp to [0, i_max], then limit the slew rate; never NaN.
-    fn guard(&mut self, i_a: f64, dt: f64, flags: &mut Flags) -> f64 {
-        let i = if i_a.is_finite() { i_a } else { 0.0 };
-        let clamped = i.clamp(0.0, self.cfg.i_max_a);
-        flags.saturated |= clamped != i;
-        let max_step = self.cfg.slew_a_per_s * dt;
-        let limited = clamped.clamp(self.i_prev_a - max_step, self.i_prev_a + max_step);
-        flags.slew_limited |= limited != clamped;
-        self.i_prev_a = limited;
-        limited
+        i
     }
 }
 
@@ -523,8 +764,14 @@ mod tests {
     const V0: f64 = 30.0 / 3.6;
     const DT: f64 = 0.1;
 
+    /// The paper's controller: the law's mechanics without the gap
+    /// feedback (that has its own tests below).
     fn cfg() -> ControllerConfig {
-        ControllerConfig::default()
+        ControllerConfig {
+            gap_feedback: false,
+            i_hold_a: 1.0,
+            ..ControllerConfig::default()
+        }
     }
 
     fn inputs(v: f64, dist: f64) -> Inputs {
@@ -933,6 +1180,142 @@ mod tests {
         braking(&mut c);
         let o = c.step(&inputs(0.0, 43.0), DT);
         assert!((o.i_fb_a + cfg().kp_a_per_mps * o.v_des_mps).abs() < 1e-9);
+    }
+
+    /// A kinematic car with the brake model's prior as its truth, on a
+    /// grade: `decel = 0.98 p + c`, `p = 3 (i - 0.3)` MPa, wheels reading 0
+    /// below 3 km/h, the radar exact. Returns (closest gap, final gap,
+    /// distance moved after first rest, final state).
+    fn drive_to_stop(c_off: f64, radar_lost_after: Option<usize>) -> (f64, f64, f64, CtrlState) {
+        // An untrained (zero) network: the mechanisms alone, the feedforward
+        // being the brake model's inverse.
+        let mut c = Controller::with_network(ControllerConfig::default(), Network::zeros());
+        let (mut v, mut x, dt) = (V0, 0.0f64, 0.1);
+        let lead_x = 43.0;
+        let (mut min_gap, mut rest_x, mut rolled) = (f64::INFINITY, None::<f64>, 0.0f64);
+        let mut state = CtrlState::Standby;
+        for k in 0..400 {
+            let wheel = if v.abs() * 3.6 < 3.0 { 0.0 } else { v.abs() };
+            let p_mpa = if state == CtrlState::Standby {
+                0.0
+            } else {
+                3.0 * (c.i_prev_a - 0.3).max(0.0)
+            };
+            let lead = (radar_lost_after.is_none_or(|n| k < n)).then_some(LeadInput {
+                valid: true,
+                dist_m: lead_x - x,
+                v_rel_mps: -v,
+            });
+            let o = c.step(
+                &Inputs {
+                    wheel_speeds_mps: Some([wheel; 4]),
+                    lead,
+                    driver: Some(DriverInputs {
+                        armed: true,
+                        ..Default::default()
+                    }),
+                    brake_pressure_pa: Some(p_mpa * 1e6),
+                    io_fault: None,
+                },
+                dt,
+            );
+            state = o.state;
+            let i = if o.request { o.i_cmd_a } else { 0.0 };
+            // 10 sub-steps; the brake holds the car at rest up to its force.
+            for _ in 0..10 {
+                let brake = 0.98 * 3.0 * (i - 0.3).max(0.0);
+                let h = dt / 10.0;
+                if v == 0.0 && brake + 0.15 >= (0.15 - c_off).abs() {
+                    continue;
+                }
+                let a = -(brake * v.signum() + c_off);
+                let v_next = v + a * h;
+                v = if v != 0.0 && v_next.signum() != v.signum() {
+                    0.0
+                } else {
+                    v_next
+                };
+                x += v * h;
+            }
+            min_gap = min_gap.min(lead_x - x);
+            if v == 0.0 && rest_x.is_none() && k > 5 {
+                rest_x = Some(x);
+            }
+            if let Some(r) = rest_x {
+                rolled = rolled.max((x - r).abs());
+            }
+        }
+        (min_gap, lead_x - x, rolled, state)
+    }
+
+    #[test]
+    fn closed_on_the_gap_it_stops_at_the_target_and_holds_on_any_grade() {
+        // Flat, 6 % down (gravity 0.59 against 0.15 of rolling resistance),
+        // 6 % up.
+        for c_off in [0.15, 0.15 - 0.59, 0.15 + 0.59] {
+            let (min_gap, gap, rolled, state) = drive_to_stop(c_off, None);
+            assert!(min_gap > 2.8, "{c_off}: closest {min_gap}");
+            assert!((gap - 3.0).abs() < 0.15, "{c_off}: stopped at {gap}");
+            assert!(rolled <= 0.05, "{c_off}: rolled {rolled} m after the stop");
+            assert_eq!(state, CtrlState::Holding, "{c_off}");
+        }
+    }
+
+    #[test]
+    fn a_lost_radar_is_carried_on_by_odometry_and_still_stops_short() {
+        let mut c = Controller::new(ControllerConfig::default());
+        let before = braking(&mut c).gap.est.gap_m;
+        let mut i = inputs(V0, 43.0 - V0 * DT);
+        i.lead = None;
+        let o = c.step(&i, DT);
+        assert!(o.flags.radar_odometry && o.gap.est.gap_source == GapSource::Odometry);
+        assert!((o.gap.est.gap_m - (before - V0 * DT)).abs() < 1e-9);
+        // Lost from 2 s into the stop on: no collision, and no Holding
+        // without the radar's evidence of rest.
+        let (min_gap, _, rolled, state) = drive_to_stop(0.15, Some(20));
+        assert!(min_gap > 0.0 && rolled <= 0.05, "{min_gap} {rolled}");
+        assert_eq!(state, CtrlState::Braking);
+    }
+
+    #[test]
+    fn unsafe_settings_are_refused() {
+        for (c, key) in [
+            (
+                ControllerConfig {
+                    stop_confirm_s: 0.0,
+                    ..ControllerConfig::default()
+                },
+                "controller.stop_confirm_s",
+            ),
+            (
+                ControllerConfig {
+                    slew_a_per_s: 1e-9,
+                    ..ControllerConfig::default()
+                },
+                "controller.slew_a_per_s",
+            ),
+            (
+                ControllerConfig {
+                    kx_per_s: f64::NAN,
+                    ..ControllerConfig::default()
+                },
+                "controller.kx_per_s",
+            ),
+            (
+                ControllerConfig {
+                    floor_margin: -1.0,
+                    ..ControllerConfig::default()
+                },
+                "controller.floor_margin",
+            ),
+        ] {
+            let errs = c.validate("controller.").unwrap_err();
+            assert!(errs.iter().any(|e| e.key == key), "{key}: {errs:?}");
+            assert!(
+                errs.iter()
+                    .any(|e| e.to_string().contains("must be within"))
+            );
+        }
     }
 
     proptest::proptest! {

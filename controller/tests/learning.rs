@@ -61,8 +61,10 @@ fn trial(c: &mut Controller) -> Trial {
 #[test]
 fn repeated_trials_converge() {
     // The paper's step-1 learning coefficient.
+    // The law's learning alone: the toy plant has no radar worth closing on.
     let mut c = Controller::new(ControllerConfig {
         eta: 0.001,
+        gap_feedback: false,
         ..Default::default()
     });
     let trials: Vec<Trial> = (0..20).map(|_| trial(&mut c)).collect();

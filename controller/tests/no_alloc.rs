@@ -78,12 +78,13 @@ fn step_never_allocates() {
 
     ARMED.store(true, Ordering::SeqCst);
     let mut t = 0.0;
+    let mut pos = 0.0;
     for _ in 0..200 {
-        // Track the pattern with a lag so that feedback and learning are busy.
-        let o = c.step(
-            &inputs(c.pattern().map_or(v0, |p| p.at(t - 0.3).v_mps), 43.0),
-            0.1,
-        );
+        // Track the pattern with a lag so that feedback and learning are
+        // busy; the radar sees the gap close as the car moves.
+        let v = c.pattern().map_or(v0, |p| p.at(t - 0.3).v_mps);
+        let o = c.step(&inputs(v, 43.0 - pos), 0.1);
+        pos += v * 0.1;
         if o.state == CtrlState::Braking {
             t += 0.1;
         }

@@ -179,6 +179,7 @@ pub enum ConfigLoadError {
 
 fn err(key: &str, value: impl ToString, reason: &'static str) -> ConfigError {
     ConfigError {
+        range: None,
         key: key.to_string(),
         value: value.to_string(),
         reason,

@@ -32,14 +32,16 @@ pub enum ExperimentCmd {
         #[arg(long, default_value = "experiment-faults")]
         out: PathBuf,
     },
-    /// FEL against the baselines over random cars and roads (grade, mass,
-    /// pad friction, speed, A_max), on all cores with a progress bar.
+    /// FEL against the baselines over random cars, roads and leads (grade,
+    /// mass, pad and tyre friction, speed, A_max, clutch or torque held, a
+    /// standing or a braking lead), hold on and off, on all cores with a
+    /// progress bar.
     Sweep {
         /// Output directory.
         #[arg(long, default_value = "experiment-sweep")]
         out: PathBuf,
         /// Cars and roads to draw.
-        #[arg(long, default_value_t = 300)]
+        #[arg(long, default_value_t = 1000)]
         points: usize,
         /// Seed of the draws.
         #[arg(long, default_value_t = 1)]
@@ -93,7 +95,7 @@ pub fn run(cmd: &ExperimentCmd) -> Result<()> {
                 .context("the paper run produced no step-2 weights")?;
             let laws = [Law::Fel, Law::FeedbackOnly, r.pid.law()];
             let pts = experiment::sweep_points(*points, *seed);
-            let bar = ProgressBar::new((pts.len() * laws.len()) as u64);
+            let bar = ProgressBar::new((2 * pts.len() * laws.len()) as u64);
             bar.set_style(
                 ProgressStyle::with_template("{bar:40} {pos}/{len} runs, {per_sec}, {eta} left")
                     .unwrap_or_else(|_| ProgressStyle::default_bar()),
@@ -101,8 +103,20 @@ pub fn run(cmd: &ExperimentCmd) -> Result<()> {
             let base = vplant::Scenario::builtin("step2")?;
             let results = experiment::sweep(&base, &pts, &laws, w, || bar.inc(1));
             bar.finish();
-            report::write_sweep(&results, &laws, out, &command_line())
+            let stats = report::write_sweep(&results, &laws, out, &command_line())
                 .with_context(|| format!("writing {}", out.display()))?;
+            for s in &stats {
+                eprintln!(
+                    "  {:<14} hold {:<3} collisions {:>3}, rolled max {:.3} m, feasible |stop error| p95 {:.3} m max {:.3} m, jerk beyond pattern p95 {:.2} m/s^3",
+                    s.law,
+                    if s.hold { "on" } else { "off" },
+                    s.collisions,
+                    s.rolled_after_stop_max_m,
+                    s.stop_error_abs_m.1,
+                    s.stop_error_abs_m.2,
+                    s.jerk_beyond_pattern_mps3.1
+                );
+            }
             eprintln!("report: {}", out.join("REPORT.md").display());
         }
     }

@@ -153,6 +153,83 @@ pub struct FlagsJson {
     pub update_refused: bool,
     /// An input was present but unusable.
     pub input_rejected: bool,
+    /// The safety floor raised the command.
+    pub floor_active: bool,
+    /// Even full braking gives less than the stop needs, by the brake model.
+    pub beyond_capacity: bool,
+    /// The gap is dead-reckoned (radar stale or implausible) while braking.
+    pub radar_odometry: bool,
+    /// A radar reading was rejected as implausible.
+    pub radar_rejected: bool,
+    /// The terminal phase kept the command from falling.
+    pub terminal_hold: bool,
+}
+
+/// The gap feedback's terms of a cycle, as logged.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct GapJson {
+    /// Own speed estimate, m/s (negative rolling back; null when unknown).
+    pub v_est_mps: Option<f64>,
+    /// Where it came from: wheels, radar, odometry, none.
+    #[schemars(with = "String")]
+    pub v_source: controller::estimate::SpeedSource,
+    /// Gap estimate, m (null when none).
+    pub gap_m: Option<f64>,
+    /// Where it came from: radar, odometry, none.
+    #[schemars(with = "String")]
+    pub gap_source: controller::estimate::GapSource,
+    /// Lead speed estimate, m/s.
+    pub v_lead_mps: Option<f64>,
+    /// Lead deceleration estimate, m/s^2.
+    pub a_lead_mps2: f64,
+    /// Distance to the stop point, m (null when none).
+    pub r_stop_m: Option<f64>,
+    /// Position error r_d - r, m.
+    pub pos_error_m: f64,
+    /// Constant deceleration that stops at the stop point, m/s^2.
+    pub a_req_mps2: f64,
+    /// Deceleration the law's command gives by the brake model, m/s^2.
+    pub a_cmd_mps2: f64,
+    /// Current the safety floor asks for, A.
+    pub i_floor_a: f64,
+    /// Brake model: deceleration per MPa, m/s^2.
+    pub brake_decel_per_mpa: f64,
+    /// Brake model: deceleration with the brake off, m/s^2.
+    pub brake_decel_off_mps2: f64,
+    /// Brake model: deceleration at i_max, m/s^2.
+    pub capacity_mps2: f64,
+    /// Hold current, A.
+    pub i_hold_a: f64,
+    /// In the terminal phase.
+    pub terminal: bool,
+}
+
+fn fin(x: f64) -> Option<f64> {
+    x.is_finite().then_some(x)
+}
+
+impl GapJson {
+    fn of(g: &controller::GapTerms) -> Self {
+        let f = |x: f64| if x.is_finite() { x } else { 0.0 };
+        Self {
+            v_est_mps: fin(g.est.v_mps),
+            v_source: g.est.v_source,
+            gap_m: fin(g.est.gap_m),
+            gap_source: g.est.gap_source,
+            v_lead_mps: fin(g.est.v_lead_mps),
+            a_lead_mps2: f(g.est.a_lead_mps2),
+            r_stop_m: fin(g.r_stop_m),
+            pos_error_m: f(g.pos_error_m),
+            a_req_mps2: f(g.floor.a_req_mps2),
+            a_cmd_mps2: f(g.floor.a_cmd_mps2),
+            i_floor_a: f(g.floor.i_floor_a),
+            brake_decel_per_mpa: f(g.brake_decel_per_mpa),
+            brake_decel_off_mps2: f(g.brake_decel_off_mps2),
+            capacity_mps2: f(g.capacity_mps2),
+            i_hold_a: f(g.i_hold_a),
+            terminal: g.terminal,
+        }
+    }
 }
 
 /// `/control/cycle`: one message per control cycle.
@@ -235,6 +312,8 @@ pub struct CycleJson {
     pub learning_applied: bool,
     /// Conditions of the output.
     pub flags: FlagsJson,
+    /// The gap feedback's terms.
+    pub gap: GapJson,
     /// Actual wake-up minus deadline, ns.
     pub wake_latency_ns: i64,
     /// Wake-up to frames sent, ns.
@@ -303,7 +382,13 @@ impl CycleJson {
                 a_max_raised: o.flags.a_max_raised,
                 update_refused: o.flags.update_refused,
                 input_rejected: o.flags.input_rejected,
+                floor_active: o.flags.floor_active,
+                beyond_capacity: o.flags.beyond_capacity,
+                radar_odometry: o.flags.radar_odometry,
+                radar_rejected: o.flags.radar_rejected,
+                terminal_hold: o.flags.terminal_hold,
             },
+            gap: GapJson::of(&o.gap),
             wake_latency_ns: c.wake_latency_ns,
             compute_ns: c.compute_ns,
             overrun: c.overrun,

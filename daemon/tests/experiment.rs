@@ -95,9 +95,47 @@ fn a_small_sweep_runs_every_law_on_every_point() {
     let res = experiment::sweep(&base, &pts, &laws, r.weights_step2.unwrap(), || {
         n.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
     });
-    assert_eq!(res.len(), 18);
-    assert_eq!(n.into_inner(), 18);
+    // Every law on every point, hold on and off.
+    assert_eq!(res.len(), 36);
+    assert_eq!(n.into_inner(), 36);
     let dir = tempfile::tempdir().unwrap();
     report::write_sweep(&res, &laws, dir.path(), "test").unwrap();
     assert!(dir.path().join("fig_sweep_stop_error.png").exists());
+}
+
+/// Part 1's safety targets on a reduced sweep (the first 60 points of the
+/// committed 1000-point sweep, seed 1): FEL from its step-2 weights,
+/// learning on, never hits the lead and never rolls away after a stop with
+/// Holding on.
+#[test]
+fn a_reduced_sweep_has_no_collision_and_no_roll_away() {
+    let pts = experiment::sweep_points(60, 1);
+    assert!(
+        pts.iter().any(|p| p.lead_decel_mps2.is_some()),
+        "braking leads"
+    );
+    assert!(pts.iter().any(|p| p.torque_held) && pts.iter().any(|p| !p.torque_held));
+    let r = experiment::paper(&PaperOptions::default(), |_| {}).unwrap();
+    let base = vplant::Scenario::builtin("step2").unwrap();
+    let res = experiment::sweep(&base, &pts, &[Law::Fel], r.weights_step2.unwrap(), || {});
+    for x in &res {
+        assert!(
+            x.metrics.min_gap_m >= 0.0,
+            "collision: {:?} hold {}: closest gap {:.2} m",
+            x.point,
+            x.hold,
+            x.metrics.min_gap_m
+        );
+        if x.hold {
+            assert!(
+                x.metrics.rolled_after_stop_m <= 0.05,
+                "rolled {:.3} m after stopping: {:?}",
+                x.metrics.rolled_after_stop_m,
+                x.point
+            );
+        }
+    }
+    let stats = report::sweep_stats(&res, &[Law::Fel]);
+    let on = stats.iter().find(|s| s.hold).unwrap();
+    assert!(on.feasible > 30, "{} feasible points", on.feasible);
 }

@@ -69,20 +69,20 @@ impl Law {
     }
 }
 
-/// How the controller reads a wheel speed of 0.
+/// Whose controller: the paper's, or felbrake's.
 ///
 /// The wheel speed sensors read 0 below 3 km/h. The paper's controller takes
 /// the reading as it is: below the cut-off the feedback sees the car as
 /// stopped and learning goes on, which is what makes its car creep at about
-/// 3 km/h on the downgrade with learning off. felbrake's default
-/// (`v_sensor_min_mps`) takes a 0 while braking as "somewhere below the
-/// cut-off" and pauses learning there.
+/// 3 km/h on the downgrade with learning off; it plans once and never looks
+/// at the radar again (`gap_feedback = false`). felbrake's closes the loop
+/// on the radar every cycle, down to rest (see the controller crate).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Mode {
-    /// As in the paper: the reading at face value.
+    /// As in the paper: the wheel reading at face value, no gap feedback.
     Paper,
-    /// felbrake's cut-off handling.
+    /// felbrake's controller.
     Felbrake,
 }
 
@@ -91,6 +91,7 @@ impl Mode {
     pub fn apply(self, mut sc: Scenario) -> Scenario {
         if self == Self::Paper {
             sc.controller.v_sensor_min_mps = 0.0;
+            sc.controller.gap_feedback = false;
         }
         sc
     }
@@ -525,7 +526,7 @@ pub fn paper(
     })
 }
 
-/// One car and road of the sweep.
+/// One car, road and lead of the sweep.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct SweepPoint {
     /// Road grade, % (negative: downhill).
@@ -534,68 +535,294 @@ pub struct SweepPoint {
     pub added_mass_kg: f64,
     /// Pad friction against nominal (1 = nominal).
     pub pad_mu_scale: f64,
+    /// Tyre-road friction coefficient.
+    pub tyre_mu: f64,
     /// Initial speed, km/h.
     pub v0_kph: f64,
     /// A_max of the pattern, G.
     pub a_max_g: f64,
+    /// The engine torque for the initial speed is held (false: clutch out).
+    pub torque_held: bool,
+    /// The lead drives at our speed and brakes to a stop at this rate,
+    /// m/s^2 (None: it stands from the start).
+    pub lead_decel_mps2: Option<f64>,
+    /// The stop can be made: coasting alone does not stop short of the
+    /// target, and the brake at i_max gives at least the constant
+    /// deceleration from the initial speed to the target (see
+    /// [`feasible`]).
+    pub feasible: bool,
 }
 
-/// A sweep point's result for one law.
+/// When a braking lead starts to brake, s.
+pub const LEAD_BRAKE_AT_S: f64 = 1.0;
+/// Reaction allowed for a braking lead in the feasibility check, s.
+pub const LEAD_REACTION_S: f64 = 0.5;
+/// Time gap to a moving lead at the start, s.
+pub const LEAD_HEADWAY_S: f64 = 2.0;
+
+/// A sweep run's metrics (the issue's names), from the ground truth.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct SweepMetrics {
+    /// Final gap minus the target gap, m (positive: short of it).
+    pub stop_error_m: f64,
+    /// Smallest gap to the lead, m (negative: collision).
+    pub min_gap_m: f64,
+    /// Peak rate of change of the acceleration averaged over 1 s,
+    /// `|a(t) - a(t - 1 s)| / 1 s` on 10 ms averages, while moving, m/s^3
+    /// (as ISO 15622 states its limit).
+    pub jerk_1s_peak_mps3: f64,
+    /// Peak jerk of the minimum-jerk pattern as first planned,
+    /// `1.5 A_max^2 / V_in`, m/s^3.
+    pub pattern_jerk_mps3: f64,
+    /// Peak deceleration averaged over 2 s, m/s^2.
+    pub decel_2s_peak_mps2: f64,
+    /// How far the car moved after first coming to rest, m.
+    pub rolled_after_stop_m: f64,
+    /// Came to rest and stayed.
+    pub stopped: bool,
+    /// Peak jerk of the 10 ms averages, m/s^3.
+    pub peak_jerk_mps3: f64,
+    /// Learning updates.
+    pub learning_updates: u64,
+    /// Cycles with the safety floor engaged.
+    pub floor_cycles: u32,
+}
+
+/// A sweep point's result for one law, hold on or off.
 #[derive(Debug, Clone, Serialize)]
 pub struct SweepResult {
-    /// The car and road.
+    /// The car, road and lead.
     pub point: SweepPoint,
     /// The law.
     pub law: Law,
+    /// Holding enabled.
+    pub hold: bool,
     /// Metrics.
-    pub metrics: Metrics,
+    pub metrics: SweepMetrics,
 }
 
-/// The sweep's points: `n` draws, uniform in each range, seeded.
+/// The sweep's points: `n` draws, uniform in each range, seeded; a third
+/// of them with a lead braking to a stop.
 pub fn sweep_points(n: usize, seed: u64) -> Vec<SweepPoint> {
+    let base = Scenario::builtin("step2").ok();
     let mut rng = vplant::rng::Rng::new(seed, 77);
     let mut u = |lo: f64, hi: f64| lo + (hi - lo) * rng.uniform();
     (0..n)
-        .map(|_| SweepPoint {
-            grade_pct: u(-6.0, 6.0),
-            added_mass_kg: u(0.0, 400.0),
-            pad_mu_scale: u(0.75, 1.25),
-            v0_kph: u(10.0, 60.0),
-            a_max_g: u(0.15, 0.3),
+        .map(|k| {
+            let mut p = SweepPoint {
+                grade_pct: u(-6.0, 6.0),
+                added_mass_kg: u(0.0, 400.0),
+                pad_mu_scale: u(0.7, 1.3),
+                tyre_mu: u(0.5, 1.0),
+                v0_kph: u(10.0, 60.0),
+                a_max_g: u(0.15, 0.3),
+                torque_held: u(0.0, 1.0) < 0.5,
+                lead_decel_mps2: None,
+                feasible: false,
+            };
+            let decel = u(1.0, 5.0);
+            if k % 3 == 2 {
+                p.lead_decel_mps2 = Some(decel);
+            }
+            if let Some(b) = &base {
+                p.feasible = feasible(&sweep_scenario(b, &p));
+            }
+            p
         })
         .collect()
 }
 
-/// The scenario of a sweep point: `base` (step 2) with the car and road
-/// changed, the stop point set where the pattern is feasible at the point's
-/// A_max.
+/// Where the target is, from our start, m: `stop_gap` behind where the
+/// lead comes to rest.
+fn target_x_m(sc: &Scenario) -> f64 {
+    let v = sc.lead.v_kph / 3.6;
+    let lead_stop = if v > 0.0 {
+        sc.lead.distance_m + v * sc.lead.brake_at_s + v * v / (2.0 * sc.lead.decel_mps2)
+    } else {
+        sc.lead.distance_m
+    };
+    lead_stop - sc.controller.stop_gap_m
+}
+
+/// Whether the stop can be made at all: (1) the car coasting with the
+/// brake off (grade, rolling resistance, drag, the engine if held; the
+/// plant model itself, 1 ms steps) does not come to rest short of the
+/// target, and (2) the brake at `i_max` on the rising branch, limited by
+/// the tyres, with the resistances at the initial speed, gives at least
+/// the constant deceleration `v0^2 / 2 x` that stops at the target from the
+/// start; for a braking lead, from `LEAD_REACTION_S` after it starts to
+/// brake (nothing can know of its braking before it begins, and the radar
+/// needs a few cycles to see it).
+pub fn feasible(sc: &Scenario) -> bool {
+    let x_t = target_x_m(sc);
+    let mut car = vplant::vehicle::Vehicle::new(sc.vehicle, sc.road, sc.drive);
+    let mut t = 0.0;
+    while car.motion().v_mps > 0.0 && car.motion().x_m <= x_t && t < 600.0 {
+        car.step(0.0, 1e-3);
+        t += 1e-3;
+    }
+    let coasts_past = car.motion().x_m > x_t;
+    let car = vplant::vehicle::Vehicle::new(sc.vehicle, sc.road, sc.drive);
+    let a = &sc.actuator;
+    let i_max = sc.controller.i_max_a;
+    let p_max =
+        (a.gain_pa_per_a * (i_max - a.hysteresis_a / 2.0 - a.i_dead_a)).clamp(0.0, a.p_max_pa);
+    let v0 = sc.vehicle.v0_kph / 3.6;
+    let f = car.resistances(v0);
+    let decel_max =
+        (car.brake_force_n(p_max) + f.roll_n - f.aero_n - f.grade_n - f.drive_n) / car.mass_kg();
+    let x_avail = if sc.lead.v_kph > 0.0 {
+        x_t - v0 * (sc.lead.brake_at_s + LEAD_REACTION_S)
+    } else {
+        x_t
+    };
+    let needed = v0 * v0 / (2.0 * x_avail.max(1e-3));
+    coasts_past && decel_max >= needed
+}
+
+/// The scenario of a sweep point: `base` (step 2) with the car, road and
+/// lead changed. A standing lead is placed so that the pattern at the
+/// point's A_max is feasible with 30 % to spare; a braking lead drives at
+/// our speed `LEAD_HEADWAY_S` ahead and brakes at `LEAD_BRAKE_AT_S`.
 pub fn sweep_scenario(base: &Scenario, p: &SweepPoint) -> Scenario {
     let mut sc = base.clone();
     sc.name = format!(
-        "sweep g{:+.1}% m+{:.0} mu{:.2} v{:.0} a{:.3}",
-        p.grade_pct, p.added_mass_kg, p.pad_mu_scale, p.v0_kph, p.a_max_g
+        "sweep g{:+.1}% m+{:.0} mu{:.2} tyre{:.2} v{:.0} a{:.3} {}{}",
+        p.grade_pct,
+        p.added_mass_kg,
+        p.pad_mu_scale,
+        p.tyre_mu,
+        p.v0_kph,
+        p.a_max_g,
+        if p.torque_held { "held" } else { "cut" },
+        p.lead_decel_mps2
+            .map_or(String::new(), |d| format!(" lead-brakes{d:.1}")),
     );
     sc.road.grade_pct = p.grade_pct;
     sc.vehicle.added_mass_kg = p.added_mass_kg;
     sc.vehicle.pad_mu_scale = p.pad_mu_scale;
+    sc.vehicle.tyre_mu = p.tyre_mu;
     sc.vehicle.v0_kph = p.v0_kph;
+    if p.torque_held {
+        sc.drive = vplant::vehicle::Drive::Held {
+            v_ref_kph: p.v0_kph,
+        };
+    }
     let a = p.a_max_g * G_MPS2;
     sc.controller.a_max_mps2 = a;
     let v = p.v0_kph / 3.6;
-    // The shortest L_s with a feasible pattern, with 30 % to spare.
-    let mut l_s = v * v / (2.0 * a);
-    while Pattern::new(v, a, l_s).is_err() && l_s < 500.0 {
-        l_s *= 1.05;
-    }
-    l_s *= 1.3;
-    sc.controller.plan_range_m = l_s;
-    sc.lead.distance_m = sc.controller.stop_gap_m + l_s + 0.5;
-    let duration = Pattern::new(v, a, l_s).map_or(30.0, |pt| pt.duration_s());
+    let duration = match p.lead_decel_mps2 {
+        None => {
+            // The shortest L_s with a feasible pattern, with 30 % to spare.
+            let mut l_s = v * v / (2.0 * a);
+            while Pattern::new(v, a, l_s).is_err() && l_s < 500.0 {
+                l_s *= 1.05;
+            }
+            l_s *= 1.3;
+            sc.controller.plan_range_m = l_s;
+            sc.lead.distance_m = sc.controller.stop_gap_m + l_s + 0.5;
+            Pattern::new(v, a, l_s).map_or(30.0, |pt| pt.duration_s())
+        }
+        Some(d) => {
+            sc.lead.v_kph = p.v0_kph;
+            sc.lead.brake_at_s = LEAD_BRAKE_AT_S;
+            sc.lead.decel_mps2 = d;
+            sc.lead.distance_m = sc.controller.stop_gap_m + LEAD_HEADWAY_S * v;
+            sc.controller.plan_range_m = target_x_m(&sc) + 5.0;
+            LEAD_BRAKE_AT_S + 2.0 * v / a + v / d
+        }
+    };
     sc.end.max_s = duration + 15.0;
     sc
 }
 
-/// Runs every law on every point in parallel; `tick` after each run.
+/// Watches a sweep run for its metrics.
+struct SweepObserver {
+    acc_sum: f64,
+    acc_n: u32,
+    /// 10 ms averages of the last 2 s (ring).
+    ring: [f64; 200],
+    filled: usize,
+    head: usize,
+    braking: bool,
+    rest_x: Option<f64>,
+    m: SweepMetrics,
+}
+
+impl SweepObserver {
+    fn new() -> Self {
+        Self {
+            acc_sum: 0.0,
+            acc_n: 0,
+            ring: [0.0; 200],
+            filled: 0,
+            head: 0,
+            braking: false,
+            rest_x: None,
+            m: SweepMetrics {
+                stop_error_m: f64::NAN,
+                min_gap_m: f64::INFINITY,
+                jerk_1s_peak_mps3: 0.0,
+                pattern_jerk_mps3: f64::NAN,
+                decel_2s_peak_mps2: 0.0,
+                rolled_after_stop_m: 0.0,
+                stopped: false,
+                peak_jerk_mps3: 0.0,
+                learning_updates: 0,
+                floor_cycles: 0,
+            },
+        }
+    }
+}
+
+impl Observer for SweepObserver {
+    fn on_cycle(&mut self, r: &CycleRecord<'_>) {
+        let o = &r.out.outputs;
+        if o.state == controller::CtrlState::Braking && !self.braking {
+            self.braking = true;
+            if o.v_des_mps > 0.0 {
+                self.m.pattern_jerk_mps3 = 1.5 * o.a_max_mps2 * o.a_max_mps2 / o.v_des_mps;
+            }
+        }
+        self.m.floor_cycles += u32::from(o.flags.floor_active);
+    }
+    fn on_step(&mut self, t: &vplant::Truth) {
+        if self.braking {
+            if t.v_mps == 0.0 && self.rest_x.is_none() {
+                self.rest_x = Some(t.x_m);
+            }
+            if let Some(x0) = self.rest_x {
+                self.m.rolled_after_stop_m = self.m.rolled_after_stop_m.max((t.x_m - x0).abs());
+            }
+        }
+        self.acc_sum += t.a_mps2;
+        self.acc_n += 1;
+        if self.acc_n < 10 {
+            return;
+        }
+        let a10 = self.acc_sum / f64::from(self.acc_n);
+        self.acc_sum = 0.0;
+        self.acc_n = 0;
+        self.ring[self.head] = a10;
+        self.head = (self.head + 1) % self.ring.len();
+        self.filled = (self.filled + 1).min(self.ring.len());
+        if !self.braking {
+            return;
+        }
+        if self.filled > 100 && t.v_mps.abs() > 0.1 {
+            let back = (self.head + self.ring.len() - 101) % self.ring.len();
+            let j = (a10 - self.ring[back]).abs();
+            self.m.jerk_1s_peak_mps3 = self.m.jerk_1s_peak_mps3.max(j);
+        }
+        if self.filled == self.ring.len() {
+            let mean = self.ring.iter().sum::<f64>() / self.ring.len() as f64;
+            self.m.decel_2s_peak_mps2 = self.m.decel_2s_peak_mps2.max(-mean);
+        }
+    }
+}
+
+/// Runs every law on every point, with Holding on and off, in parallel;
+/// `tick` after each run.
 pub fn sweep(
     base: &Scenario,
     points: &[SweepPoint],
@@ -604,24 +831,37 @@ pub fn sweep(
     tick: impl Fn() + Sync,
 ) -> Vec<SweepResult> {
     use rayon::prelude::*;
-    let jobs: Vec<(SweepPoint, Law)> = points
+    let jobs: Vec<(SweepPoint, Law, bool)> = [true, false]
         .iter()
-        .flat_map(|p| laws.iter().map(move |l| (*p, *l)))
+        .flat_map(|&hold| {
+            points
+                .iter()
+                .flat_map(move |p| laws.iter().map(move |l| (*p, *l, hold)))
+        })
         .collect();
     jobs.par_iter()
-        .map(|&(point, law)| {
-            let sc = with_law(&sweep_scenario(base, &point), law, law == Law::Fel);
+        .map(|&(point, law, hold)| {
+            let mut sc = with_law(&sweep_scenario(base, &point), law, law == Law::Fel);
+            sc.controller.hold_enabled = hold;
             let ctrl = match law {
                 Law::Fel => Controller::with_network(sc.controller, w_fel),
                 _ => Controller::new(sc.controller),
             };
             let mut sim = Lockstep::new(&sc, ctrl);
-            let s = sim.run(&mut vplant::NoObserver);
+            let mut obs = SweepObserver::new();
+            let s = sim.run(&mut obs);
             tick();
+            let mut m = obs.m;
+            m.stop_error_m = s.stop_error_m;
+            m.min_gap_m = s.min_gap_m;
+            m.stopped = s.stopped;
+            m.peak_jerk_mps3 = s.peak_jerk_mps3;
+            m.learning_updates = s.learning_updates;
             SweepResult {
                 point,
                 law,
-                metrics: Metrics::from(&s),
+                hold,
+                metrics: m,
             }
         })
         .collect()

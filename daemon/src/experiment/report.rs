@@ -7,7 +7,9 @@ use std::path::Path;
 use serde::Serialize;
 
 use super::plot::{Line, Panel, PlotError, figure};
-use super::{Law, Mode, PaperResults, SweepResult, Trial, quantiles};
+use super::{
+    LEAD_BRAKE_AT_S, LEAD_HEADWAY_S, Law, Mode, PaperResults, SweepResult, Trial, quantiles,
+};
 
 /// A claim of the paper, and whether our run bears it out.
 #[derive(Debug, Clone, Serialize)]
@@ -555,88 +557,122 @@ pub fn write_paper(
     Ok(claims)
 }
 
+/// The sweep's figures for one law and one hold setting.
+#[derive(Debug, Clone, Serialize)]
+pub struct SweepStats {
+    /// Law.
+    pub law: String,
+    /// Holding enabled.
+    pub hold: bool,
+    /// Runs, and of them feasible.
+    pub runs: usize,
+    /// Feasible runs.
+    pub feasible: usize,
+    /// Collisions (closest gap below 0), over every run.
+    pub collisions: usize,
+    /// Collisions on feasible points.
+    pub collisions_feasible: usize,
+    /// Largest distance rolled after first coming to rest, m (every run).
+    pub rolled_after_stop_max_m: f64,
+    /// |stop error| p50, p95, max over the feasible runs, m.
+    pub stop_error_abs_m: (f64, f64, f64),
+    /// Overshoot past the target gap, p50, p95, max over the feasible runs, m.
+    pub overshoot_m: (f64, f64, f64),
+    /// jerk_1s_peak - pattern_jerk, p50, p95, max over the feasible runs, m/s^3.
+    pub jerk_beyond_pattern_mps3: (f64, f64, f64),
+    /// decel_2s_peak p50, p95, max over the feasible runs, m/s^2.
+    pub decel_2s_peak_mps2: (f64, f64, f64),
+    /// Feasible runs that did not come to rest.
+    pub not_stopped_feasible: usize,
+}
+
+/// The figures of every law and hold setting.
+pub fn sweep_stats(results: &[SweepResult], laws: &[Law]) -> Vec<SweepStats> {
+    let mut out = Vec::new();
+    for hold in [true, false] {
+        for l in laws {
+            let rs: Vec<&SweepResult> = results
+                .iter()
+                .filter(|r| r.law.name() == l.name() && r.hold == hold)
+                .collect();
+            let fe: Vec<&&SweepResult> = rs.iter().filter(|r| r.point.feasible).collect();
+            let q = |f: &dyn Fn(&SweepResult) -> f64| quantiles(fe.iter().map(|r| f(r)).collect());
+            out.push(SweepStats {
+                law: l.name().into(),
+                hold,
+                runs: rs.len(),
+                feasible: fe.len(),
+                collisions: rs.iter().filter(|r| r.metrics.min_gap_m < 0.0).count(),
+                collisions_feasible: fe.iter().filter(|r| r.metrics.min_gap_m < 0.0).count(),
+                rolled_after_stop_max_m: rs
+                    .iter()
+                    .map(|r| r.metrics.rolled_after_stop_m)
+                    .fold(0.0, f64::max),
+                stop_error_abs_m: q(&|r| r.metrics.stop_error_m.abs()),
+                overshoot_m: q(&|r| (-r.metrics.stop_error_m).max(0.0)),
+                jerk_beyond_pattern_mps3: q(&|r| {
+                    r.metrics.jerk_1s_peak_mps3 - r.metrics.pattern_jerk_mps3
+                }),
+                decel_2s_peak_mps2: q(&|r| r.metrics.decel_2s_peak_mps2),
+                not_stopped_feasible: fe.iter().filter(|r| !r.metrics.stopped).count(),
+            });
+        }
+    }
+    out
+}
+
 /// Writes the sweep's `summary.json`, `REPORT.md` and figures.
 pub fn write_sweep(
     results: &[SweepResult],
     laws: &[Law],
     dir: &Path,
     command: &str,
-) -> Result<(), std::io::Error> {
+) -> Result<Vec<SweepStats>, std::io::Error> {
     std::fs::create_dir_all(dir)?;
-    #[derive(Serialize)]
-    struct LawStats {
-        law: String,
-        runs: usize,
-        stop_error_abs_m: (f64, f64, f64),
-        overshoot_m: (f64, f64, f64),
-        peak_jerk_mps3: (f64, f64, f64),
-        collisions: usize,
-        not_stopped: usize,
-    }
-    let stats: Vec<LawStats> = laws
-        .iter()
-        .map(|l| {
-            let rs: Vec<&SweepResult> = results
-                .iter()
-                .filter(|r| r.law.name() == l.name())
-                .collect();
-            LawStats {
-                law: l.name().into(),
-                runs: rs.len(),
-                stop_error_abs_m: quantiles(
-                    rs.iter()
-                        .filter(|r| r.metrics.stopped)
-                        .map(|r| r.metrics.stop_error_m.abs())
-                        .collect(),
-                ),
-                overshoot_m: quantiles(
-                    rs.iter()
-                        .map(|r| (-r.metrics.stop_error_m).max(0.0))
-                        .collect(),
-                ),
-                peak_jerk_mps3: quantiles(rs.iter().map(|r| r.metrics.peak_jerk_mps3).collect()),
-                collisions: rs.iter().filter(|r| r.metrics.min_gap_m < 0.0).count(),
-                not_stopped: rs.iter().filter(|r| !r.metrics.stopped).count(),
-            }
-        })
-        .collect();
+    let stats = sweep_stats(results, laws);
     let json = serde_json::json!({ "felbrake_version": env!("CARGO_PKG_VERSION"), "stats": stats, "results": results });
     std::fs::write(
         dir.join("summary.json"),
         serde_json::to_string_pretty(&json).map_err(std::io::Error::other)?,
     )?;
 
+    let cdf = |mut xs: Vec<f64>| -> Vec<(f64, f64)> {
+        xs.sort_by(f64::total_cmp);
+        let n = xs.len().max(1) as f64;
+        xs.into_iter()
+            .enumerate()
+            .map(|(k, x)| (x, (k + 1) as f64 / n))
+            .collect()
+    };
     let mut lines_err = Vec::new();
     let mut lines_jerk = Vec::new();
     for (c, l) in laws.iter().enumerate() {
-        let cdf = |mut xs: Vec<f64>| -> Vec<(f64, f64)> {
-            xs.sort_by(f64::total_cmp);
-            let n = xs.len().max(1) as f64;
-            xs.into_iter()
-                .enumerate()
-                .map(|(k, x)| (x, (k + 1) as f64 / n))
-                .collect()
-        };
-        let rs = results.iter().filter(|r| r.law.name() == l.name());
+        let rs = results
+            .iter()
+            .filter(|r| r.law.name() == l.name() && r.hold && r.point.feasible);
         lines_err.push(Line {
             label: l.name().into(),
             points: cdf(rs
                 .clone()
-                .map(|r| r.metrics.stop_error_m.abs().min(10.0))
+                .map(|r| r.metrics.stop_error_m.abs().min(2.0))
                 .collect()),
             color: c,
             dashed: false,
         });
         lines_jerk.push(Line {
             label: l.name().into(),
-            points: cdf(rs.map(|r| r.metrics.peak_jerk_mps3.min(100.0)).collect()),
+            points: cdf(rs
+                .map(|r| {
+                    (r.metrics.jerk_1s_peak_mps3 - r.metrics.pattern_jerk_mps3).clamp(-5.0, 5.0)
+                })
+                .collect()),
             color: c,
             dashed: false,
         });
     }
     figure(
         &dir.join("fig_sweep_stop_error"),
-        "Sweep: share of cars with |stop error| at most x (clipped at 10 m)",
+        "Sweep, feasible points, hold on: share of runs with |stop error| at most x (clipped at 2 m)",
         "|stop error|, m",
         &[Panel {
             y_label: "share of runs".into(),
@@ -646,8 +682,8 @@ pub fn write_sweep(
     .map_err(std::io::Error::other)?;
     figure(
         &dir.join("fig_sweep_jerk"),
-        "Sweep: share of cars with peak jerk at most x (clipped at 100 m/s³)",
-        "peak jerk, m/s³",
+        "Sweep, feasible points, hold on: 1 s-averaged jerk beyond the pattern's own (clipped at ±5 m/s³)",
+        "jerk_1s_peak - pattern_jerk, m/s³",
         &[Panel {
             y_label: "share of runs".into(),
             lines: lines_jerk,
@@ -656,44 +692,131 @@ pub fn write_sweep(
     .map_err(std::io::Error::other)?;
 
     let mut md = String::new();
-    let n = results.len() / laws.len().max(1);
+    let n = results.len() / (2 * laws.len()).max(1);
+    let fe = results.iter().filter(|r| r.point.feasible).count() / (2 * laws.len()).max(1);
+    let moving = results
+        .iter()
+        .filter(|r| r.point.lead_decel_mps2.is_some())
+        .count()
+        / (2 * laws.len()).max(1);
     let _ = writeln!(md, "# felbrake: sweep beyond the paper's conditions\n");
     let _ = writeln!(
         md,
-        "{n} cars and roads drawn uniformly (seeded) from: grade -6 % to +6 %, added mass 0 to 400 kg, pad friction 0.75 to 1.25 of nominal, \
-         initial speed 10 to 60 km/h, A_max 0.15 to 0.3 G; step 2's full stop, the stop point at 1.3 times the shortest feasible L_s. \
-         FEL starts from its weights after the paper's step 2, learning on; the baselines as in the paper report. \
-         Generated by `{command}` (felbrake {}).\n",
+        "{n} points drawn uniformly (seeded): grade -6 % to +6 %, added mass 0 to 400 kg, pad friction 0.7 to 1.3 of nominal, \
+         tyre mu 0.5 to 1.0, initial speed 10 to 60 km/h, A_max 0.15 to 0.3 G, clutch out or the engine torque held (half each); \
+         a lead standing 1.3 times the shortest feasible L_s ahead, or ({moving} points) one driving at our speed {LEAD_HEADWAY_S} s ahead \
+         that brakes to a stop at 1 to 5 m/s^2 from {LEAD_BRAKE_AT_S} s. Every law on every point, once with Holding on and once off. \
+         FEL starts from its weights after the paper's step 2 (felbrake's sensor handling), learning on (eta 0.005); the baselines \
+         as in the paper report. Generated by `{command}` (felbrake {}).\n",
         env!("CARGO_PKG_VERSION")
     );
     let _ = writeln!(
         md,
-        "| law | runs | \\|stop error\\| p50, m | p95, m | max, m | overshoot p50, m | p95, m | max, m | peak jerk p50, m/s³ | p95 | max | collisions | did not stop |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+        "**Feasible** ({fe} of {n} points): coasting alone, brake off (the plant model: grade, rolling resistance, drag, the engine if \
+         held), does not come to rest short of the target, *and* the brake at i_max (rising branch, tyre-limited, with the \
+         resistances at the initial speed) gives at least the constant deceleration v0^2 / 2x that stops at the target from the \
+         start. Where coasting alone stops short (steep upgrades with the clutch out), no brake can reach the target; the stop \
+         error figures are over the feasible points, collisions and roll over all.\n"
+    );
+    let _ = writeln!(
+        md,
+        "| law | hold | runs | feasible | collisions (all) | rolled after stop, max, m | \\|stop error\\| p50, m | p95, m | max, m | overshoot max, m | jerk beyond pattern p50, m/s³ | p95 | max | 2 s decel p95, m/s² | feasible, did not stop |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
     );
     for s in &stats {
         let (a, b, c) = s.stop_error_abs_m;
-        let (g, h, i) = s.overshoot_m;
-        let (d, e, f) = s.peak_jerk_mps3;
+        let (_, _, oi) = s.overshoot_m;
+        let (j1, j2, j3) = s.jerk_beyond_pattern_mps3;
+        let (_, d2, _) = s.decel_2s_peak_mps2;
         let _ = writeln!(
             md,
-            "| {} | {} | {a:.3} | {b:.3} | {c:.3} | {g:.3} | {h:.3} | {i:.3} | {d:.2} | {e:.2} | {f:.2} | {} | {} |",
-            s.law, s.runs, s.collisions, s.not_stopped
+            "| {} | {} | {} | {} | {} | {:.3} | {a:.3} | {b:.3} | {c:.3} | {oi:.3} | {j1:.2} | {j2:.2} | {j3:.2} | {d2:.2} | {} |",
+            s.law,
+            if s.hold { "on" } else { "off" },
+            s.runs,
+            s.feasible,
+            s.collisions,
+            s.rolled_after_stop_max_m,
+            s.not_stopped_feasible
         );
+    }
+    let fel = stats.iter().find(|s| s.law == "FEL" && s.hold);
+    let pid = stats.iter().find(|s| s.law == "PID" && s.hold);
+    if let (Some(f), Some(p)) = (fel, pid) {
+        let row = |what: &str, target: &str, got: String, ok: bool| {
+            format!(
+                "| {what} | {target} | {got} | {} |\n",
+                if ok { "met" } else { "**not met**" }
+            )
+        };
+        let _ = writeln!(
+            md,
+            "\n## Targets (FEL, hold on)\n\n| figure | target | FEL | |\n|---|---|---|---|"
+        );
+        let fel_off = stats.iter().find(|s| s.law == "FEL" && !s.hold);
+        let coll = f.collisions + fel_off.map_or(0, |s| s.collisions);
+        md.push_str(&row(
+            "collisions, every point, hold on and off",
+            "0",
+            coll.to_string(),
+            coll == 0,
+        ));
+        md.push_str(&row(
+            "rolled after stop, max",
+            "<= 0.05 m",
+            format!("{:.3} m", f.rolled_after_stop_max_m),
+            f.rolled_after_stop_max_m <= 0.05,
+        ));
+        md.push_str(&row(
+            "\\|stop error\\|, feasible: p95 / max",
+            "<= 0.10 / 0.25 m",
+            format!(
+                "{:.3} / {:.3} m",
+                f.stop_error_abs_m.1, f.stop_error_abs_m.2
+            ),
+            f.stop_error_abs_m.1 <= 0.10 && f.stop_error_abs_m.2 <= 0.25,
+        ));
+        md.push_str(&row(
+            "overshoot past the target, max",
+            "<= 0.10 m",
+            format!("{:.3} m", f.overshoot_m.2),
+            f.overshoot_m.2 <= 0.10,
+        ));
+        md.push_str(&row(
+            "p95 \\|stop error\\| against the tuned PID",
+            "better",
+            format!(
+                "{:.3} against {:.3} m",
+                f.stop_error_abs_m.1, p.stop_error_abs_m.1
+            ),
+            f.stop_error_abs_m.1 < p.stop_error_abs_m.1,
+        ));
+        md.push_str(&row(
+            "jerk beyond the pattern's own: p95 / max (part 2)",
+            "<= 0.3 / 1.0 m/s³",
+            format!(
+                "{:.2} / {:.2} m/s³",
+                f.jerk_beyond_pattern_mps3.1, f.jerk_beyond_pattern_mps3.2
+            ),
+            f.jerk_beyond_pattern_mps3.1 <= 0.3 && f.jerk_beyond_pattern_mps3.2 <= 1.0,
+        ));
     }
     let _ = writeln!(
         md,
-        "\n|stop error| is over the runs that stopped; overshoot (past the target gap) over all runs; a collision is a closest gap \
-         below 0. With the clutch out, a car on a steep upgrade stops short of the target on its own whatever the brake does, which \
-         is most of the large |stop error| figures; overshoot is the figure that matters for safety.\n"
+        "\nA collision is a closest gap below 0. The jerk is the peak of |a(t) - a(t - 1 s)| on 10 ms averages while moving, \
+         against the pattern's own 1.5 A_max^2 / V_in as first planned; the 2 s deceleration is ISO 15622's average over 2 s.\n"
     );
     for (name, cap) in [
         ("fig_sweep_stop_error", "Distribution of |stop error|"),
-        ("fig_sweep_jerk", "Distribution of peak jerk"),
+        (
+            "fig_sweep_jerk",
+            "Distribution of the jerk beyond the pattern's",
+        ),
     ] {
         let _ = writeln!(
             md,
             "**{cap}** ([SVG]({name}.svg))\n\n![{cap}]({name}.png)\n"
         );
     }
-    std::fs::write(dir.join("REPORT.md"), md)
+    std::fs::write(dir.join("REPORT.md"), md)?;
+    Ok(stats)
 }

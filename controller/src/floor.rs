@@ -1,0 +1,131 @@
+//! The safety floor: a check of the command against physics, independent of
+//! the network and of the pattern.
+//!
+//! Each cycle the deceleration still needed to stop at the stop point at a
+//! constant rate, `a_req = v^2 / 2 r`, is compared with what the command
+//! will give by the inverse brake model ([`crate::brake_model`]). The
+//! minimum-jerk pattern itself needs up to 0.89 `A_max` of it (0.79 `T1`
+//! into the ramp; `A_max / 2` at its start), so `a_req` above
+//! `floor_engage` (1.0) times the plan's `A_max` means the car is closer
+//! than any point of the plan allows for. (Where the brake model has found
+//! the brake weaker than the plan assumed, the capacity share
+//! `a_capacity_share` of what `i_max` gives takes the place of `A_max`.)
+//! The floor then raises the command to the current that gives
+//! `(1 + floor_margin) a_req`, up to `i_max`, until `a_req` has fallen back
+//! below 80 % of the engagement level.
+//!
+//! Recomputed every cycle, the floor is itself a stopping law: holding
+//! `a = (1 + m) v^2 / 2 r` makes `v^2` proportional to `r^(1 + m)`, so speed
+//! and distance reach zero together at the stop point rather than short of
+//! it. Past the stop point the floor is always engaged and `r` counts as
+//! 5 cm, so that a car creeping past is braked firmly but not with a jolt.
+
+use crate::brake_model::BrakeModel;
+use crate::config::ControllerConfig;
+
+/// Smallest distance `a_req` is computed over, m.
+const R_MIN_M: f64 = 0.05;
+
+/// What the floor found this cycle.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct FloorOut {
+    /// Constant deceleration that stops at the stop point, m/s^2.
+    pub a_req_mps2: f64,
+    /// Deceleration the law's command gives by the brake model, m/s^2.
+    pub a_cmd_mps2: f64,
+    /// Current the floor asks for when active, A.
+    pub i_floor_a: f64,
+    /// The floor is engaged.
+    pub active: bool,
+    /// Even `i_max` gives less than needed by the model.
+    pub beyond_capacity: bool,
+}
+
+/// The floor for speed `v_mps`, `r_m` from the stop point, the law's
+/// command `i_law_a`, the plan's `A_max`; `was_active` gives the
+/// engagement's hysteresis.
+pub fn floor(
+    cfg: &ControllerConfig,
+    model: &BrakeModel,
+    v_mps: f64,
+    r_m: f64,
+    i_law_a: f64,
+    a_plan_mps2: f64,
+    was_active: bool,
+) -> FloorOut {
+    let mut f = FloorOut {
+        a_cmd_mps2: model.decel_mps2(i_law_a),
+        ..FloorOut::default()
+    };
+    if !(v_mps.is_finite() && r_m.is_finite()) || v_mps <= cfg.v_stopped_mps {
+        return f;
+    }
+    f.a_req_mps2 = v_mps * v_mps / (2.0 * r_m.max(R_MIN_M));
+    // Engaged earlier when the brake turns out weaker than the plan
+    // assumed: the plan's A_max or the capacity share, whichever is less.
+    let capacity = model.capacity_mps2(cfg.i_max_a);
+    let engage = cfg.floor_engage * a_plan_mps2.min(cfg.a_capacity_share * capacity);
+    let threshold = if was_active { 0.8 * engage } else { engage };
+    let past = r_m <= 0.0;
+    if !past && (f.a_req_mps2 < threshold || f.a_req_mps2 <= f.a_cmd_mps2 && !was_active) {
+        return f;
+    }
+    let a_want = (1.0 + cfg.floor_margin) * f.a_req_mps2;
+    f.active = true;
+    f.i_floor_a = model.current_for(a_want).min(cfg.i_max_a);
+    f.beyond_capacity = capacity < a_want;
+    f
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::brake_model::BrakeModelConfig;
+
+    #[test]
+    fn engages_only_well_behind_the_plan() {
+        let cfg = ControllerConfig::default();
+        let m = BrakeModel::new(BrakeModelConfig::default());
+        let a_plan = cfg.a_max_mps2;
+        // On the pattern: at the start of the ramp a_req = A_max / 2.
+        let v: f64 = 30.0 / 3.6;
+        let r = v * v / a_plan;
+        assert!(!floor(&cfg, &m, v, r, 0.0, a_plan, false).active);
+        // 40 % of the distance left: a_req = 1.25 A_max, engaged, at
+        // (1 + m) a_req.
+        let f = floor(&cfg, &m, v, 0.4 * r, 0.0, a_plan, false);
+        assert!(f.active && !f.beyond_capacity);
+        let want = (1.0 + cfg.floor_margin) * 1.25 * a_plan;
+        assert!((m.decel_mps2(f.i_floor_a) - want).abs() < 1e-9);
+        // Not when the law already brakes harder than needed.
+        assert!(!floor(&cfg, &m, v, 0.4 * r, 2.0, a_plan, false).active);
+        // Beyond what the brake can give: i_max, and said so.
+        let f = floor(&cfg, &m, v, 2.0, 0.0, a_plan, false);
+        assert!(f.active && f.beyond_capacity && f.i_floor_a == cfg.i_max_a);
+        // At rest, nothing to do.
+        assert!(!floor(&cfg, &m, 0.0, -1.0, 0.0, a_plan, false).active);
+    }
+
+    #[test]
+    fn the_floor_alone_stops_at_the_stop_point() {
+        // A perfect brake following the floor from far behind the plan.
+        let cfg = ControllerConfig::default();
+        let m = BrakeModel::new(BrakeModelConfig::default());
+        let (mut v, mut r, dt) = (15.0f64, 30.0f64, 0.01);
+        let mut active = false;
+        while v > cfg.v_stopped_mps {
+            let f = floor(&cfg, &m, v, r, 0.0, 1.0, active);
+            active = f.active;
+            let a = if f.active {
+                m.decel_mps2(f.i_floor_a)
+            } else {
+                0.0
+            };
+            r -= v * dt;
+            v = (v - a * dt).max(0.0);
+        }
+        // Within the last 5 cm `a_req` is taken over 5 cm, and below
+        // v_stopped the floor lets go (the terminal phase takes over there).
+        assert!(r > -0.15 && r < 0.3, "stopped {r} m from the stop point");
+    }
+}

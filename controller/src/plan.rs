@@ -1,0 +1,294 @@
+//! Planning the stop and holding the car to the plan: the minimum-jerk
+//! pattern (A5-A20) towards the measured stop point, re-planned while it
+//! is still in its constant-speed period, and the position error that ties
+//! the pattern to the radar afterwards.
+//!
+//! Why this way. The paper plans once and then tracks `V_d(t)` on the wheel
+//! speed alone, so any error in distance is never seen again and below the
+//! wheels' cut-off the loop is open. Here:
+//!
+//! - While `t < T0` the pattern asks for `V_d = V_in`, `G_d = 0`: exactly
+//!   the state a new plan starts from. When the stop point moves (a lead
+//!   whose stop point is still being estimated) by more than
+//!   `replan_tol_m`, the pattern is re-planned from the *desired* state,
+//!   `V_in` and the desired position kept, over the moved distance. That is
+//!   continuous in `V_d`, `G_d` and `s_d`, and the car's own errors against
+//!   the pattern are kept, so the feedback goes on acting on them. (Planning
+//!   from the measured speed instead would hide the velocity error.) The
+//!   stop point's move is told from the car's own error by odometry: `s`,
+//!   the distance travelled by the speed estimate, plus `r` is where the
+//!   stop point is; `s_start + L_s` is where the plan put it.
+//! - Throughout, the pattern is re-anchored to the measured distance: its
+//!   clock `tau` is the pattern time whose remaining distance
+//!   `r_d(tau) = L_s - s_d(tau)` equals the measured `r` to the stop point,
+//!   within `[tau_prev, tau_prev + w_max dt]` (the clock never runs back
+//!   and at most `w_max` times real time forward). A car behind the plan
+//!   (too far away) keeps the pattern's speed for where it is rather than
+//!   for when it is; one ahead of it gets the pattern's lower speed sooner.
+//!   `V_d(tau)` and `G_d(tau)` are then the pattern as a function of
+//!   position, so the shape of the minimum-jerk stop is kept in space, and
+//!   the velocity error `V_v - V_d(tau)` closes the loop on position. What
+//!   the clock's limits leave over enters as a position term,
+//!   `e = (V_v - V_d) + k_x (r_d(tau) - r)`.
+//!
+//! Loop gain: the velocity loop closes at about `K_p b` rad/s, with `b` the
+//! deceleration per ampere (1.6 to 3.8 m/s^2 per A over the sweep's cars),
+//! so 1.6 to 3.8 rad/s at `K_p = 1`, with about 0.2 s of delay (the 100 ms
+//! hold, the actuator's dead time and lag): 45 to 70 degrees of phase
+//! margin. Re-anchoring adds a position loop of gain
+//! `dV_d/dr = G_d / V_d`, about `2 / T1` (0.3 to 0.9 /s over the sweep)
+//! through the stop, three times or more below the velocity loop; it grows
+//! towards the very end, where `w_max` bounds how fast `V_d` may fall
+//! (`w_max G_d`). The residual term closes at about `k_x` = 0.5 /s.
+//!
+//! `A_max` is capped to a share of the brake's capacity as observed
+//! ([`crate::brake_model`]); where the stop needs more than the comfort
+//! limit allows, the plan is the firmest the limit allows and the safety
+//! floor ([`crate::floor`]) brakes harder than the plan.
+
+use crate::config::ControllerConfig;
+use crate::pattern::{Pattern, PatternError};
+
+/// The stop being followed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Plan {
+    /// The pattern.
+    pub pattern: Pattern,
+    /// Time into it, s.
+    pub t_s: f64,
+    /// The pattern was planned past the stop point because the comfort
+    /// limit cannot stop short of it: the floor must brake harder.
+    pub short: bool,
+    /// A_max was raised above the configured value.
+    pub raised: bool,
+    /// Distance travelled (by odometry) when this pattern started, m.
+    pub s_start_m: f64,
+}
+
+/// Why no stop can be planned.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum PlanError {
+    /// The stop point is closer than `plan_min_m`.
+    #[error("the stop point is {0} m away, closer than plan_min_m")]
+    TooClose(f64),
+    /// The pattern cannot be built (non-finite or non-positive input).
+    #[error(transparent)]
+    Pattern(#[from] PatternError),
+}
+
+impl Plan {
+    /// Plans the stop from speed `v_mps` over `r_m` to the stop point, with
+    /// the brake able to give at most `capacity_mps2`.
+    pub fn new(
+        cfg: &ControllerConfig,
+        v_mps: f64,
+        r_m: f64,
+        capacity_mps2: f64,
+    ) -> Result<Self, PlanError> {
+        // NaN counts as too close.
+        if r_m.partial_cmp(&cfg.plan_min_m).is_none_or(|o| o.is_lt()) {
+            return Err(PlanError::TooClose(r_m));
+        }
+        let cap = if capacity_mps2.is_finite() {
+            cfg.a_capacity_share * capacity_mps2
+        } else {
+            f64::INFINITY
+        };
+        let a_cfg = cfg.a_max_mps2.min(cap);
+        let plan = |pattern, short| Plan {
+            pattern,
+            t_s: 0.0,
+            short,
+            raised: false,
+            s_start_m: 0.0,
+        };
+        match Pattern::new(v_mps, a_cfg, r_m) {
+            Ok(p) => Ok(plan(p, false)),
+            Err(PatternError::Infeasible {
+                a_required_mps2, ..
+            }) => {
+                let a_limit = cfg.a_emergency_mps2.min(cap).max(a_cfg);
+                let (a, l, short) = if a_required_mps2 <= a_limit {
+                    (a_required_mps2, r_m, false)
+                } else {
+                    (a_limit, v_mps * v_mps / a_limit, true)
+                };
+                let mut p = plan(Pattern::new(v_mps, a, l)?, short);
+                p.raised = a > cfg.a_max_mps2;
+                Ok(p)
+            }
+            Err(e) => Err(e.into()),
+        }
+    }
+
+    /// The paper's plan (for `gap_feedback = false`): `L_s` from the lead
+    /// distance at engagement, `A_max` raised up to `a_emergency_mps2` if
+    /// A20 needs it, an error beyond.
+    pub fn paper(cfg: &ControllerConfig, v_mps: f64, l_s_m: f64) -> Result<Self, PlanError> {
+        if l_s_m.partial_cmp(&cfg.plan_min_m).is_none_or(|o| o.is_lt()) {
+            return Err(PlanError::TooClose(l_s_m));
+        }
+        let plan = |pattern, raised| Plan {
+            pattern,
+            t_s: 0.0,
+            short: false,
+            raised,
+            s_start_m: 0.0,
+        };
+        match Pattern::new(v_mps, cfg.a_max_mps2, l_s_m) {
+            Ok(p) => Ok(plan(p, false)),
+            Err(PatternError::Infeasible {
+                a_required_mps2, ..
+            }) if a_required_mps2 <= cfg.a_emergency_mps2 => {
+                Ok(plan(Pattern::new(v_mps, a_required_mps2, l_s_m)?, true))
+            }
+            Err(e) => Err(e.into()),
+        }
+    }
+
+    /// Starts the plan at odometry distance `s_m`.
+    pub fn starting_at(mut self, s_m: f64) -> Self {
+        self.s_start_m = s_m;
+        self
+    }
+
+    /// How far the stop point has moved from where this plan put it, m,
+    /// with the car at odometry distance `s_m` and `r_m` from the stop point.
+    pub fn stop_point_moved_m(&self, s_m: f64, r_m: f64) -> f64 {
+        (s_m + r_m) - (self.s_start_m + self.pattern.l_s_m())
+    }
+
+    /// The plan re-planned during `T0` for a stop point moved by `moved_m`:
+    /// from the desired state (speed `V_in`, the desired position), so that
+    /// `V_d`, `G_d` and `s_d` are continuous.
+    pub fn replanned(
+        &self,
+        cfg: &ControllerConfig,
+        moved_m: f64,
+        capacity_mps2: f64,
+    ) -> Result<Self, PlanError> {
+        let s_d = self.pattern.at(self.t_s).s_m;
+        let r = self.remaining_m() + moved_m;
+        Ok(Plan::new(cfg, self.pattern.v_in_mps(), r, capacity_mps2)?
+            .starting_at(self.s_start_m + s_d))
+    }
+
+    /// The pattern's remaining distance at pattern time `t_s`, m.
+    pub fn remaining_at_m(&self, t_s: f64) -> f64 {
+        self.pattern.l_s_m() - self.pattern.at(t_s).s_m
+    }
+
+    /// Re-anchors the pattern clock to `r_m` from the stop point, one cycle
+    /// of `dt` on: the time in `[t, t + w_max dt]` (clipped to the
+    /// pattern's end) whose remaining distance is `r_m`, the nearest end of
+    /// that window when none is.
+    pub fn reanchor(&mut self, r_m: f64, dt: f64, w_max: f64) {
+        let lo = self.t_s;
+        let hi = (self.t_s + w_max * dt).min(self.pattern.duration_s().max(lo));
+        if !r_m.is_finite() {
+            self.t_s = (lo + dt).min(hi.max(lo));
+            return;
+        }
+        if self.remaining_at_m(lo) <= r_m {
+            return; // behind the plan: the clock waits
+        }
+        if self.remaining_at_m(hi) >= r_m {
+            self.t_s = hi; // ahead of the plan: as fast as allowed
+            return;
+        }
+        // The remaining distance falls monotonically with time: bisect.
+        let (mut a, mut b) = (lo, hi);
+        for _ in 0..40 {
+            let m = 0.5 * (a + b);
+            if self.remaining_at_m(m) > r_m {
+                a = m;
+            } else {
+                b = m;
+            }
+        }
+        self.t_s = 0.5 * (a + b);
+    }
+
+    /// Still in the constant-speed period `T0`, where a new plan is
+    /// continuous with this one.
+    pub fn coasting(&self) -> bool {
+        self.t_s < self.pattern.t0_s()
+    }
+
+    /// The pattern's remaining distance at its current time, m.
+    pub fn remaining_m(&self) -> f64 {
+        self.pattern.l_s_m() - self.pattern.at(self.t_s).s_m
+    }
+
+    /// The position error `r_d - r`, m: positive when the car is closer to
+    /// the stop point than the pattern (it must slow more).
+    pub fn position_error_m(&self, r_m: f64) -> f64 {
+        self.remaining_m() - r_m
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const V0: f64 = 30.0 / 3.6;
+
+    #[test]
+    fn plans_re_plans_and_raises() {
+        let cfg = ControllerConfig::default();
+        let p = Plan::new(&cfg, V0, 40.0, f64::INFINITY).unwrap();
+        assert!(!p.raised && !p.short && p.coasting());
+        assert!((p.position_error_m(40.0)).abs() < 1e-12);
+        // Re-planned during T0: continuous in V_d, G_d and s_d.
+        let mut p = p;
+        p.t_s = 0.3;
+        let before = p.pattern.at(p.t_s);
+        assert!((p.stop_point_moved_m(before.s_m, 40.0 - before.s_m)).abs() < 1e-12);
+        let q = p.replanned(&cfg, 6.0, f64::INFINITY).unwrap();
+        let after = q.pattern.at(0.0);
+        assert_eq!((after.v_mps, after.a_mps2), (before.v_mps, 0.0));
+        assert!((q.s_start_m - before.s_m).abs() < 1e-12);
+        assert!((q.stop_point_moved_m(before.s_m, 46.0 - before.s_m)).abs() < 1e-9);
+        // 15 m needs 4.63 m/s^2: raised within the emergency limit.
+        let p = Plan::new(&cfg, V0, 15.0, f64::INFINITY).unwrap();
+        assert!(p.raised && !p.short);
+        assert!((p.pattern.a_max_mps2() - V0 * V0 / 15.0).abs() < 1e-9);
+        // 5 m needs 13.9 m/s^2: the firmest plan allowed, the floor to help.
+        let p = Plan::new(&cfg, V0, 5.0, f64::INFINITY).unwrap();
+        assert!(p.short && (p.pattern.a_max_mps2() - cfg.a_emergency_mps2).abs() < 1e-9);
+        assert!(p.position_error_m(5.0) > 0.0);
+        assert!(matches!(
+            Plan::new(&cfg, V0, 0.1, f64::INFINITY),
+            Err(PlanError::TooClose(_))
+        ));
+    }
+
+    #[test]
+    fn the_clock_follows_the_measured_distance() {
+        let cfg = ControllerConfig::default();
+        let mut p = Plan::new(&cfg, V0, 40.0, f64::INFINITY).unwrap();
+        // On the plan: the clock runs at real time.
+        let r = p.remaining_at_m(1.0);
+        p.t_s = 0.9;
+        p.reanchor(r, 0.1, 2.0);
+        assert!((p.t_s - 1.0).abs() < 1e-9, "{}", p.t_s);
+        // Behind it (further away than planned): the clock waits.
+        p.reanchor(r + 0.5, 0.1, 2.0);
+        assert!((p.t_s - 1.0).abs() < 1e-12);
+        // Far ahead of it: twice real time at most.
+        p.reanchor(r - 5.0, 0.1, 2.0);
+        assert!((p.t_s - 1.2).abs() < 1e-12);
+        // At the end it stays at the end.
+        p.t_s = p.pattern.duration_s();
+        p.reanchor(-0.1, 0.1, 2.0);
+        assert!((p.t_s - p.pattern.duration_s()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_max_is_capped_by_the_brake_capacity() {
+        let cfg = ControllerConfig::default();
+        // A brake that gives 2 m/s^2 at most: A_max at most 0.8 of that.
+        let p = Plan::new(&cfg, V0, 40.0, 2.0).unwrap();
+        assert!((p.pattern.a_max_mps2() - cfg.a_capacity_share * 2.0).abs() < 1e-12);
+    }
+}
