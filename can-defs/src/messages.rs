@@ -203,7 +203,9 @@ message! {
     /// Supervisor state, see [`CtrlState`].
     state: u8 = sig("CTRL_STATE", 12, 4, false, 1.0, 0.0, 4.0, "");
     /// Fault code, see [`FaultCode`].
-    fault_code: u8 = sig("FAULT_CODE", 16, 8, false, 1.0, 0.0, 10.0, "");
+    fault_code: u8 = sig("FAULT_CODE", 16, 7, false, 1.0, 0.0, 10.0, "");
+    /// The safety floor raised the command above the control law's.
+    safety_floor: bool = flag("SAFETY_FLOOR", 23);
     /// Feedforward current, A.
     i_ff_a: f64 = sig("I_FF", 24, 12, true, 0.001, -2.048, 2.047, "A");
     /// Feedback current, A.
@@ -347,7 +349,7 @@ mod tests {
         assert!(BrakeCmd::new(true, -0.001).is_err());
         assert!(BrakeCmd::new(true, f64::NAN).is_err());
         assert!(LeadObject::new(true, 10.0, f64::INFINITY).is_err());
-        assert!(BrakeCtrlStatus::new(5, 0, 0.0, 0.0, 0.0).is_err());
+        assert!(BrakeCtrlStatus::new(5, 0, false, 0.0, 0.0, 0.0).is_err());
     }
 
     #[test]

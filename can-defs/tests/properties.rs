@@ -55,10 +55,10 @@ proptest! {
         prop_assert_eq!(d.request(), req);
         prop_assert!(close(d.solenoid_current_a(), i, 0.0001));
 
-        let m = BrakeCtrlStatus::new(st, f, iff, ifb, vd).unwrap();
+        let m = BrakeCtrlStatus::new(st, f, req, iff, ifb, vd).unwrap();
         let b = Sender::new().protect(m).into_bytes();
         let d = BrakeCtrlStatus::try_from(&b[..]).unwrap();
-        prop_assert_eq!((d.state(), d.fault_code()), (st, f));
+        prop_assert_eq!((d.state(), d.fault_code(), d.safety_floor()), (st, f, req));
         prop_assert!(close(d.i_ff_a(), iff, 0.001) && close(d.i_fb_a(), ifb, 0.001));
         prop_assert!(close(d.v_desired_kph(), vd, 0.01));
     }

@@ -311,6 +311,7 @@ fn status(o: &Outputs) -> BrakeCtrlStatus {
     BrakeCtrlStatus::new(
         o.state as u8,
         fault as u8,
+        o.flags.floor_active,
         sat(o.i_ff_a, -2.048, 2.047),
         sat(o.i_fb_a, -2.048, 2.047),
         sat(o.v_des_mps * 3.6, 0.0, 655.35),
