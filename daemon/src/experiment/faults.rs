@@ -1,5 +1,5 @@
 //! The safety envelope under injected faults: the lockstep simulation of
-//! step 2 (FEL with its step-1 weights, felbrake's cut-off handling) with
+//! step 2 (FEL with its step-1 weights, felbrake's controller) with
 //! one fault at a time, on the wire, in the sensors, at the driver, in the
 //! actuator or in the network; and the controller alone fed non-finite
 //! and absurd inputs. For each: the state the controller reaches and in how
@@ -505,8 +505,11 @@ pub fn write(
     }
     let _ = writeln!(
         md,
-        "\nThe pattern is planned once, from the distance at engagement (eqns A5-A20), as in the paper: radar dropouts and jumps \
-         after that do not change the braking (rows above). A lost radar before engagement keeps the controller Armed.\n\n\
+        "\nThe radar is read every cycle while braking. A reading further than `radar_jump_m` from dead reckoning is rejected \
+         (counted as `radar_rejected` in /control/cycle) and the gap carried on by wheel-speed odometry (`radar_odometry`); a jump to a \
+         closer distance is believed once it persists for `radar_confirm_s`, one further away is not believed while braking. A radar \
+         dropout is carried on by odometry too; the car then does not enter Holding (there is no evidence of rest without the radar) \
+         and keeps braking. A lost radar before engagement keeps the controller Armed.\n\n\
          Out-of-range values on the wire (a raw value the DBC's range excludes) are rejected by the receiver and counted \
          (`out_of_range`); their handling is covered by the can-defs property tests rather than a row here."
     );

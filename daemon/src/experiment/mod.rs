@@ -364,7 +364,7 @@ pub struct PaperResults {
     pub trials: Vec<Trial>,
     /// The PID baseline's gains.
     pub pid: PidTuning,
-    /// The weights after step 1 (felbrake's cut-off handling).
+    /// The weights after step 1 (felbrake's controller).
     #[serde(skip)]
     pub weights_step1: Option<Network>,
     /// The weights after step 2 (the start of generalisation and adaptation).
@@ -490,7 +490,7 @@ pub fn paper(
         pid.tried, pid.kp, pid.ki, pid.kd
     ));
     let pid_law = pid.law();
-    // Baselines on every scenario, with felbrake's cut-off handling.
+    // Baselines on every scenario, with felbrake's controller.
     for law in [Law::FeedbackOnly, pid_law] {
         for (exp, name) in [
             ("step1", "step1"),
