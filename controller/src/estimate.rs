@@ -181,8 +181,17 @@ impl Estimator {
 
         // 1. The lead's speed, from the wheels and the closing speed, while
         //    the wheels read; predicted on otherwise.
-        let v_wheel = wheel_mps.filter(|v| *v > 0.0 || cut <= 0.0);
-        let predicted = self.v_lead.map(|v| (v - self.a_lead * dt).max(0.0));
+        let v_wheel = v_wheel_now(wheel_mps, cut);
+        // Predicted on without a measurement, the lead never speeds up, and
+        // one seen stopped stays stopped: otherwise our own rolling back
+        // below the cut-off would show as the lead moving off.
+        let predicted = self.v_lead.map(|v| {
+            if v <= cfg.lead_stopped_mps && v_wheel_now(wheel_mps, cut).is_none() {
+                0.0
+            } else {
+                (v - self.a_lead.max(0.0) * dt).max(0.0)
+            }
+        });
         match (v_wheel, lead) {
             (Some(v), Some(l)) => {
                 let raw = (v + l.v_rel_mps).max(0.0);
@@ -320,6 +329,12 @@ impl Estimator {
         self.last = e;
         e
     }
+}
+
+/// The wheel reading when it is a measurement (above the cut-off, or
+/// sensors that read down to rest).
+fn v_wheel_now(wheel_mps: Option<f64>, cut: f64) -> Option<f64> {
+    wheel_mps.filter(|v| *v > 0.0 || cut <= 0.0)
 }
 
 #[cfg(test)]

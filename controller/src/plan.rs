@@ -197,8 +197,9 @@ impl Plan {
             return;
         }
         // The remaining distance falls monotonically with time: bisect.
+        // 24 halvings of a window of at most w_max dt (0.2 s) leave 12 ns.
         let (mut a, mut b) = (lo, hi);
-        for _ in 0..40 {
+        for _ in 0..24 {
             let m = 0.5 * (a + b);
             if self.remaining_at_m(m) > r_m {
                 a = m;
@@ -271,13 +272,14 @@ mod tests {
         let r = p.remaining_at_m(1.0);
         p.t_s = 0.9;
         p.reanchor(r, 0.1, 2.0);
-        assert!((p.t_s - 1.0).abs() < 1e-9, "{}", p.t_s);
+        assert!((p.t_s - 1.0).abs() < 1e-6, "{}", p.t_s);
         // Behind it (further away than planned): the clock waits.
+        let t = p.t_s;
         p.reanchor(r + 0.5, 0.1, 2.0);
-        assert!((p.t_s - 1.0).abs() < 1e-12);
+        assert_eq!(p.t_s, t);
         // Far ahead of it: twice real time at most.
         p.reanchor(r - 5.0, 0.1, 2.0);
-        assert!((p.t_s - 1.2).abs() < 1e-12);
+        assert!((p.t_s - (t + 0.2)).abs() < 1e-12);
         // At the end it stays at the end.
         p.t_s = p.pattern.duration_s();
         p.reanchor(-0.1, 0.1, 2.0);

@@ -91,7 +91,9 @@ impl Terminal {
         let floor = if est.v_mps.is_nan() || est.v_mps < -cfg.v_stopped_mps {
             // Rolling backwards (or no speed at all): brake harder.
             (i_prev_a + cfg.hold_step_a).max(hold)
-        } else if est.v_mps <= cfg.v_stopped_mps {
+        } else if est.v_mps <= 2.0 * cfg.v_stopped_mps {
+            // At rest, with a band above it so that the radar's noise on a
+            // car standing still does not let the brake off.
             i_prev_a.max(hold)
         } else if r_m > 0.0 {
             model.current_for_falling(0.0)

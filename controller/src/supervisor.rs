@@ -140,7 +140,9 @@ pub struct Outputs {
     pub request: bool,
     /// Solenoid current command `I_s` after the guard, A.
     pub i_cmd_a: f64,
-    /// Feedforward term `F(V_d, G_d; W)`, A.
+    /// Feedforward term, A: `F(V_d, G_d; W)`; with the gap feedback, the
+    /// brake model's inverse of `G_d` plus `F` (faded out below two
+    /// cut-offs).
     pub i_ff_a: f64,
     /// Feedback term `I_fb = K_p e`, A (`e` with the position term).
     pub i_fb_a: f64,
@@ -685,10 +687,18 @@ impl Controller {
             // The branch of the hysteresis the pattern drives the actuator
             // along: rising until the peak deceleration, falling after.
             let rising = plan.t_s <= plan.pattern.t0_s() + plan.pattern.t1_s();
-            let i_model = if rising {
-                self.brake.current_for(p.a_mps2)
+            // Along the path the pattern asks for dv/dt = v dV_d/ds =
+            // -G_d v / V_d: a car behind the pattern in speed at this point
+            // needs less deceleration than G_d, one ahead of it more.
+            let a_path = if p.v_mps > 0.0 && v.is_finite() {
+                p.a_mps2 * (v / p.v_mps).clamp(0.0, 1.5)
             } else {
-                self.brake.current_for_falling(p.a_mps2)
+                p.a_mps2
+            };
+            let i_model = if rising {
+                self.brake.current_for(a_path)
+            } else {
+                self.brake.current_for_falling(a_path)
             };
             terms.i_ff_a = net_share * terms.i_ff_a + i_model;
         }
