@@ -33,7 +33,11 @@ pub struct BrakeModelConfig {
     /// Full width of the hysteresis loop, A: on the falling branch pressure
     /// lasts down to `i_threshold_a - hysteresis_a`.
     pub hysteresis_a: f64,
-    /// Prior deceleration per MPa, m/s^2 (the nominal car).
+    /// Prior deceleration per MPa, m/s^2: the weakest brake expected
+    /// (heavy load, worn pads; the nominal car gives 0.98), so that before
+    /// the model has data the feedforward errs on the firm side and the
+    /// safety floor's capacity on the low side; the least squares find the
+    /// car's own within about a second of braking.
     pub decel_per_mpa: f64,
     /// Prior deceleration with the brake off, m/s^2 (rolling resistance on
     /// the flat).
@@ -48,7 +52,7 @@ impl Default for BrakeModelConfig {
             mpa_per_a: 3.0,
             i_threshold_a: 0.3,
             hysteresis_a: 0.2,
-            decel_per_mpa: 0.98,
+            decel_per_mpa: 0.6,
             decel_off_mps2: 0.15,
             forgetting: 0.97,
         }
@@ -218,7 +222,7 @@ mod tests {
             m.observe(f64::NAN, 1.0);
             m.observe(1.0, f64::INFINITY);
         }
-        assert!(m.decel_per_mpa() >= 0.2 * 0.98 - 1e-12);
+        assert!(m.decel_per_mpa() >= 0.2 * BrakeModelConfig::default().decel_per_mpa - 1e-12);
         assert!(m.decel_off_mps2() >= -3.0);
         assert!(m.current_for(2.0).is_finite());
     }

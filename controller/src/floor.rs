@@ -26,6 +26,19 @@ use crate::config::ControllerConfig;
 /// Smallest distance `a_req` is computed over, m.
 const R_MIN_M: f64 = 0.05;
 
+/// A lead that is still moving, as the estimate has it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LeadMotion {
+    /// Gap, m.
+    pub gap_m: f64,
+    /// Closing speed, m/s.
+    pub closing_mps: f64,
+    /// The lead's speed, m/s.
+    pub v_lead_mps: f64,
+    /// The lead's deceleration, m/s^2.
+    pub a_lead_mps2: f64,
+}
+
 /// What the floor found this cycle.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct FloorOut {
@@ -41,18 +54,36 @@ pub struct FloorOut {
     pub beyond_capacity: bool,
 }
 
-/// The floor for speed `v_mps`, `r_m` from the stop point, the law's
-/// command `i_law_a`, the plan's `A_max`; `was_active` gives the
-/// engagement's hysteresis.
-pub fn floor(
-    cfg: &ControllerConfig,
-    model: &BrakeModel,
-    v_mps: f64,
-    r_m: f64,
-    i_law_a: f64,
-    a_plan_mps2: f64,
-    was_active: bool,
-) -> FloorOut {
+/// One cycle's situation as the floor sees it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FloorInput {
+    /// Own speed, m/s.
+    pub v_mps: f64,
+    /// Distance to the stop point, m.
+    pub r_m: f64,
+    /// The law's command, A.
+    pub i_law_a: f64,
+    /// The plan's `A_max`, m/s^2.
+    pub a_plan_mps2: f64,
+    /// The plan was raised above the comfort limit behind a braking lead.
+    pub emergency: bool,
+    /// The floor was engaged last cycle (the engagement's hysteresis).
+    pub was_active: bool,
+    /// A lead that is still braking.
+    pub lead: Option<LeadMotion>,
+}
+
+/// The floor for one cycle.
+pub fn floor(cfg: &ControllerConfig, model: &BrakeModel, inp: &FloorInput) -> FloorOut {
+    let FloorInput {
+        v_mps,
+        r_m,
+        i_law_a,
+        a_plan_mps2,
+        emergency,
+        was_active,
+        lead,
+    } = *inp;
     let mut f = FloorOut {
         a_cmd_mps2: model.decel_mps2(i_law_a),
         ..FloorOut::default()
@@ -61,10 +92,38 @@ pub fn floor(
         return f;
     }
     f.a_req_mps2 = v_mps * v_mps / (2.0 * r_m.max(R_MIN_M));
+    // A lead still braking: the gap must not close below half the stop gap
+    // on the way either. With constant decelerations the gap
+    // `d - w t + (a - a_L) t^2 / 2` is least at `t* = w / (a - a_L)`, so
+    // `a = a_L + w^2 / 2 (d - d_min)` holds it at `d_min`, which binds only
+    // if that least point comes before the lead stops (`t* < v_L / a_L`);
+    // after it, the stop point is the constraint.
+    if let Some(l) = lead.as_ref()
+        && l.closing_mps > 0.0
+        && l.a_lead_mps2 > 0.0
+        && l.gap_m.is_finite()
+    {
+        let room = (l.gap_m - 0.5 * cfg.stop_gap_m).max(R_MIN_M);
+        let t_star = 2.0 * room / l.closing_mps;
+        if t_star < l.v_lead_mps / l.a_lead_mps2 {
+            let a = l.a_lead_mps2 + l.closing_mps * l.closing_mps / (2.0 * room);
+            f.a_req_mps2 = f.a_req_mps2.max(a);
+        }
+    }
     // Engaged earlier when the brake turns out weaker than the plan
     // assumed: the plan's A_max or the capacity share, whichever is less.
     let capacity = model.capacity_mps2(cfg.i_max_a);
-    let engage = cfg.floor_engage * a_plan_mps2.min(cfg.a_capacity_share * capacity);
+    // A plan raised above the comfort limit behind a lead that is still
+    // braking is an emergency stop: the floor watches it against half the
+    // comfort limit rather than the raised A_max, so that its constant
+    // deceleration (the least peak that stops at the point) takes over
+    // from the raised pattern's slow onset.
+    let a_ref = if emergency {
+        0.5 * a_plan_mps2.min(cfg.a_max_mps2)
+    } else {
+        a_plan_mps2
+    };
+    let engage = cfg.floor_engage * a_ref.min(cfg.a_capacity_share * capacity);
     let threshold = if was_active { 0.8 * engage } else { engage };
     let past = r_m <= 0.0;
     if !past && (f.a_req_mps2 < threshold || f.a_req_mps2 <= f.a_cmd_mps2 && !was_active) {
@@ -90,20 +149,141 @@ mod tests {
         // On the pattern: at the start of the ramp a_req = A_max / 2.
         let v: f64 = 30.0 / 3.6;
         let r = v * v / a_plan;
-        assert!(!floor(&cfg, &m, v, r, 0.0, a_plan, false).active);
+        assert!(
+            !floor(
+                &cfg,
+                &m,
+                &FloorInput {
+                    v_mps: v,
+                    r_m: r,
+                    i_law_a: 0.0,
+                    a_plan_mps2: a_plan,
+                    emergency: false,
+                    was_active: false,
+                    lead: None
+                }
+            )
+            .active
+        );
         // 40 % of the distance left: a_req = 1.25 A_max, engaged, at
         // (1 + m) a_req.
-        let f = floor(&cfg, &m, v, 0.4 * r, 0.0, a_plan, false);
+        let f = floor(
+            &cfg,
+            &m,
+            &FloorInput {
+                v_mps: v,
+                r_m: 0.4 * r,
+                i_law_a: 0.0,
+                a_plan_mps2: a_plan,
+                emergency: false,
+                was_active: false,
+                lead: None,
+            },
+        );
         assert!(f.active && !f.beyond_capacity);
         let want = (1.0 + cfg.floor_margin) * 1.25 * a_plan;
         assert!((m.decel_mps2(f.i_floor_a) - want).abs() < 1e-9);
         // Not when the law already brakes harder than needed.
-        assert!(!floor(&cfg, &m, v, 0.4 * r, 2.0, a_plan, false).active);
+        assert!(
+            !floor(
+                &cfg,
+                &m,
+                &FloorInput {
+                    v_mps: v,
+                    r_m: 0.4 * r,
+                    i_law_a: 2.0,
+                    a_plan_mps2: a_plan,
+                    emergency: false,
+                    was_active: false,
+                    lead: None
+                }
+            )
+            .active
+        );
         // Beyond what the brake can give: i_max, and said so.
-        let f = floor(&cfg, &m, v, 2.0, 0.0, a_plan, false);
+        let f = floor(
+            &cfg,
+            &m,
+            &FloorInput {
+                v_mps: v,
+                r_m: 2.0,
+                i_law_a: 0.0,
+                a_plan_mps2: a_plan,
+                emergency: false,
+                was_active: false,
+                lead: None,
+            },
+        );
         assert!(f.active && f.beyond_capacity && f.i_floor_a == cfg.i_max_a);
         // At rest, nothing to do.
-        assert!(!floor(&cfg, &m, 0.0, -1.0, 0.0, a_plan, false).active);
+        assert!(
+            !floor(
+                &cfg,
+                &m,
+                &FloorInput {
+                    v_mps: 0.0,
+                    r_m: -1.0,
+                    i_law_a: 0.0,
+                    a_plan_mps2: a_plan,
+                    emergency: false,
+                    was_active: false,
+                    lead: None
+                }
+            )
+            .active
+        );
+    }
+
+    #[test]
+    fn a_lead_braking_gently_is_not_hit_on_the_way() {
+        let cfg = ControllerConfig::default();
+        let m = BrakeModel::new(BrakeModelConfig::default());
+        // 15 m/s closing at 5 m/s on a lead at 10 m/s braking at 1 m/s^2,
+        // 10 m ahead: the stop point is far (the lead needs 50 m), but the
+        // gap would close within 2.9 s, before the lead stops (10 s).
+        let lead = LeadMotion {
+            gap_m: 10.0,
+            closing_mps: 5.0,
+            v_lead_mps: 10.0,
+            a_lead_mps2: 1.0,
+        };
+        let f = floor(
+            &cfg,
+            &m,
+            &FloorInput {
+                v_mps: 15.0,
+                r_m: 55.0,
+                i_law_a: 0.0,
+                a_plan_mps2: 2.0,
+                emergency: false,
+                was_active: false,
+                lead: Some(lead),
+            },
+        );
+        let want = 1.0 + 25.0 / (2.0 * 8.5);
+        assert!(f.active && (f.a_req_mps2 - want).abs() < 1e-9, "{f:?}");
+        // A lead about to stop: only the stop point counts.
+        let stopping = LeadMotion {
+            v_lead_mps: 1.0,
+            ..lead
+        };
+        let f = floor(
+            &cfg,
+            &m,
+            &FloorInput {
+                lead: Some(stopping),
+                ..FloorInput {
+                    v_mps: 15.0,
+                    r_m: 55.0,
+                    i_law_a: 0.0,
+                    a_plan_mps2: 2.0,
+                    emergency: false,
+                    was_active: false,
+                    lead: None,
+                }
+            },
+        );
+        assert!((f.a_req_mps2 - 225.0 / 110.0).abs() < 1e-9);
     }
 
     #[test]
@@ -111,10 +291,22 @@ mod tests {
         // A perfect brake following the floor from far behind the plan.
         let cfg = ControllerConfig::default();
         let m = BrakeModel::new(BrakeModelConfig::default());
-        let (mut v, mut r, dt) = (15.0f64, 30.0f64, 0.01);
+        let (mut v, mut r, dt) = (10.0f64, 30.0f64, 0.01);
         let mut active = false;
         while v > cfg.v_stopped_mps {
-            let f = floor(&cfg, &m, v, r, 0.0, 1.0, active);
+            let f = floor(
+                &cfg,
+                &m,
+                &FloorInput {
+                    v_mps: v,
+                    r_m: r,
+                    i_law_a: 0.0,
+                    a_plan_mps2: 1.0,
+                    emergency: false,
+                    was_active: active,
+                    lead: None,
+                },
+            );
             active = f.active;
             let a = if f.active {
                 m.decel_mps2(f.i_floor_a)

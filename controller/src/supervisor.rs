@@ -32,7 +32,7 @@ use can_defs::{CtrlState, FaultCode};
 use crate::brake_model::BrakeModel;
 use crate::config::{ControlLaw, ControllerConfig};
 use crate::estimate::{Estimate, Estimator, GapSource, SpeedSource};
-use crate::floor::{FloorOut, floor};
+use crate::floor::{FloorInput, FloorOut, LeadMotion, floor};
 use crate::guard::guard;
 use crate::law::{self, PidState};
 use crate::network::Network;
@@ -713,11 +713,20 @@ impl Controller {
             let f = floor(
                 &self.cfg,
                 &self.brake,
-                v,
-                r,
-                raw,
-                plan.pattern.a_max_mps2(),
-                self.floor_active,
+                &FloorInput {
+                    v_mps: v,
+                    r_m: r,
+                    i_law_a: raw,
+                    a_plan_mps2: plan.pattern.a_max_mps2(),
+                    emergency: (plan.raised || plan.short) && !est.lead_stopped,
+                    was_active: self.floor_active,
+                    lead: (!est.lead_stopped && est.v_lead_mps.is_finite()).then_some(LeadMotion {
+                        gap_m: est.gap_m,
+                        closing_mps: est.closing_mps,
+                        v_lead_mps: est.v_lead_mps,
+                        a_lead_mps2: est.a_lead_mps2,
+                    }),
+                },
             );
             self.floor_active = f.active;
             out.gap.floor = f;
