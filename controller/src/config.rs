@@ -358,7 +358,7 @@ impl ControllerConfig {
         c.within("rest_gap_tol_m", self.rest_gap_tol_m, 0.01, 0.5);
         c.within("hold_margin_mps2", self.hold_margin_mps2, 0.0, 5.0);
         c.within("hold_step_a", self.hold_step_a, 0.01, 1.0);
-        c.within("v_stopped_mps", self.v_stopped_mps, 0.0, 0.5);
+        c.within("v_stopped_mps", self.v_stopped_mps, 0.01, 0.5);
         c.within("i_fallback_a", self.i_fallback_a, 0.5, 5.0);
         let b = &self.brake;
         c.within("brake.mpa_per_a", b.mpa_per_a, 0.1, 100.0);

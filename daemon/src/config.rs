@@ -216,6 +216,17 @@ impl Config {
             .validate("controller.")
             .err()
             .unwrap_or_default();
+        if !self.controller.gap_feedback {
+            // The paper's controller runs open loop below the wheels'
+            // cut-off and never looks at the radar after planning: the lab
+            // reproduces it in simulation, the daemon never drives a car
+            // with it.
+            errors.push(err(
+                "controller.gap_feedback",
+                false,
+                "must be true: the paper's open-loop controller is for `felbrake experiment` only",
+            ));
+        }
         let l = &self.control_loop;
         if !(l.period_ms.is_finite() && (1.0..=1000.0).contains(&l.period_ms)) {
             errors.push(err(
@@ -378,5 +389,25 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("i_max_a"), "{e}");
+        // Keys that would make the law unsafe on a car.
+        for (toml, key) in [
+            (
+                "[controller]\ngap_feedback = false\n",
+                "controller.gap_feedback",
+            ),
+            (
+                "[controller]\nstop_confirm_s = 0.0\n",
+                "controller.stop_confirm_s = 0: must be within 0.2 to 5",
+            ),
+            (
+                "[controller]\nslew_a_per_s = 1e-9\n",
+                "controller.slew_a_per_s",
+            ),
+        ] {
+            let e = Config::from_toml(toml, Path::new("x.toml"))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(key), "{toml}: {e}");
+        }
     }
 }
