@@ -1,16 +1,18 @@
-//! One `Controller::step` with learning on, in Braking; and the network's
+//! One `Controller::step` with learning on, in Braking, the radar closing
+//! as the car moves (estimate, re-anchoring, floor, terminal phase all run);
+//! and the network's
 //! forward pass alone for reference.
 
 use controller::{Controller, ControllerConfig, DriverInputs, Inputs, LeadInput, PatternPoint};
 use criterion::{Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
 
-fn inputs(v: f64) -> Inputs {
+fn inputs(v: f64, dist_m: f64) -> Inputs {
     Inputs {
         wheel_speeds_mps: Some([v; 4]),
         lead: Some(LeadInput {
             valid: true,
-            dist_m: 43.0,
+            dist_m,
             v_rel_mps: -v,
         }),
         driver: Some(DriverInputs {
@@ -24,8 +26,8 @@ fn inputs(v: f64) -> Inputs {
 /// A controller that has just started braking.
 fn braking(mut c: Controller) -> Controller {
     c.reset();
-    c.step(&inputs(30.0 / 3.6), 0.1);
-    c.step(&inputs(30.0 / 3.6), 0.1);
+    c.step(&inputs(30.0 / 3.6, 43.0), 0.1);
+    c.step(&inputs(30.0 / 3.6, 43.0 - 0.83), 0.1);
     c
 }
 
@@ -41,7 +43,10 @@ fn bench(c: &mut Criterion) {
             }
             k += 1;
             let v = 8.0 + f64::from(k % 7) * 0.01;
-            black_box(ctrl.step(black_box(&inputs(v)), 0.1))
+            // The radar sees the gap close as the car moves, so that the
+            // pattern clock is re-anchored (bisected) every cycle.
+            let dist = 43.0 - 0.83 - 0.8 * f64::from(k % 40);
+            black_box(ctrl.step(black_box(&inputs(v, dist)), 0.1))
         });
     });
     let ctrl = Controller::new(ControllerConfig::default());
