@@ -186,7 +186,7 @@ impl Estimator {
         // one seen stopped stays stopped: otherwise our own rolling back
         // below the cut-off would show as the lead moving off.
         let predicted = self.v_lead.map(|v| {
-            if v <= cfg.lead_stopped_mps && v_wheel_now(wheel_mps, cut).is_none() {
+            if v <= cfg.lead_stopped_mps && v_wheel.is_none() {
                 0.0
             } else {
                 (v - self.a_lead.max(0.0) * dt).max(0.0)

@@ -22,22 +22,10 @@
 
 use crate::brake_model::BrakeModel;
 use crate::config::ControllerConfig;
+use crate::estimate::Estimate;
 
 /// Smallest distance `a_req` is computed over, m.
 const R_MIN_M: f64 = 0.05;
-
-/// A lead that is still moving, as the estimate has it.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct LeadMotion {
-    /// Gap, m.
-    pub gap_m: f64,
-    /// Closing speed, m/s.
-    pub closing_mps: f64,
-    /// The lead's speed, m/s.
-    pub v_lead_mps: f64,
-    /// The lead's deceleration, m/s^2.
-    pub a_lead_mps2: f64,
-}
 
 /// What the floor found this cycle.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -69,8 +57,9 @@ pub struct FloorInput {
     pub emergency: bool,
     /// The floor was engaged last cycle (the engagement's hysteresis).
     pub was_active: bool,
-    /// A lead that is still braking.
-    pub lead: Option<LeadMotion>,
+    /// The estimate, when the lead is still moving (its gap, closing speed,
+    /// speed and deceleration are used).
+    pub lead: Option<Estimate>,
 }
 
 /// The floor for one cycle.
@@ -141,6 +130,20 @@ mod tests {
     use super::*;
     use crate::brake_model::BrakeModelConfig;
 
+    /// Speed, distance, the law's current and the plan's A_max; no
+    /// emergency, not engaged before, no moving lead.
+    fn at(v_mps: f64, r_m: f64, i_law_a: f64, a_plan_mps2: f64) -> FloorInput {
+        FloorInput {
+            v_mps,
+            r_m,
+            i_law_a,
+            a_plan_mps2,
+            emergency: false,
+            was_active: false,
+            lead: None,
+        }
+    }
+
     #[test]
     fn engages_only_well_behind_the_plan() {
         let cfg = ControllerConfig::default();
@@ -149,89 +152,20 @@ mod tests {
         // On the pattern: at the start of the ramp a_req = A_max / 2.
         let v: f64 = 30.0 / 3.6;
         let r = v * v / a_plan;
-        assert!(
-            !floor(
-                &cfg,
-                &m,
-                &FloorInput {
-                    v_mps: v,
-                    r_m: r,
-                    i_law_a: 0.0,
-                    a_plan_mps2: a_plan,
-                    emergency: false,
-                    was_active: false,
-                    lead: None
-                }
-            )
-            .active
-        );
+        assert!(!floor(&cfg, &m, &at(v, r, 0.0, a_plan)).active);
         // 40 % of the distance left: a_req = 1.25 A_max, engaged, at
         // (1 + m) a_req.
-        let f = floor(
-            &cfg,
-            &m,
-            &FloorInput {
-                v_mps: v,
-                r_m: 0.4 * r,
-                i_law_a: 0.0,
-                a_plan_mps2: a_plan,
-                emergency: false,
-                was_active: false,
-                lead: None,
-            },
-        );
+        let f = floor(&cfg, &m, &at(v, 0.4 * r, 0.0, a_plan));
         assert!(f.active && !f.beyond_capacity);
         let want = (1.0 + cfg.floor_margin) * 1.25 * a_plan;
         assert!((m.decel_mps2(f.i_floor_a) - want).abs() < 1e-9);
         // Not when the law already brakes harder than needed.
-        assert!(
-            !floor(
-                &cfg,
-                &m,
-                &FloorInput {
-                    v_mps: v,
-                    r_m: 0.4 * r,
-                    i_law_a: 2.0,
-                    a_plan_mps2: a_plan,
-                    emergency: false,
-                    was_active: false,
-                    lead: None
-                }
-            )
-            .active
-        );
+        assert!(!floor(&cfg, &m, &at(v, 0.4 * r, 2.0, a_plan)).active);
         // Beyond what the brake can give: i_max, and said so.
-        let f = floor(
-            &cfg,
-            &m,
-            &FloorInput {
-                v_mps: v,
-                r_m: 2.0,
-                i_law_a: 0.0,
-                a_plan_mps2: a_plan,
-                emergency: false,
-                was_active: false,
-                lead: None,
-            },
-        );
+        let f = floor(&cfg, &m, &at(v, 2.0, 0.0, a_plan));
         assert!(f.active && f.beyond_capacity && f.i_floor_a == cfg.i_max_a);
         // At rest, nothing to do.
-        assert!(
-            !floor(
-                &cfg,
-                &m,
-                &FloorInput {
-                    v_mps: 0.0,
-                    r_m: -1.0,
-                    i_law_a: 0.0,
-                    a_plan_mps2: a_plan,
-                    emergency: false,
-                    was_active: false,
-                    lead: None
-                }
-            )
-            .active
-        );
+        assert!(!floor(&cfg, &m, &at(0.0, -1.0, 0.0, a_plan)).active);
     }
 
     #[test]
@@ -241,29 +175,25 @@ mod tests {
         // 15 m/s closing at 5 m/s on a lead at 10 m/s braking at 1 m/s^2,
         // 10 m ahead: the stop point is far (the lead needs 50 m), but the
         // gap would close within 2.9 s, before the lead stops (10 s).
-        let lead = LeadMotion {
+        let lead = Estimate {
             gap_m: 10.0,
             closing_mps: 5.0,
             v_lead_mps: 10.0,
             a_lead_mps2: 1.0,
+            ..Estimate::default()
         };
         let f = floor(
             &cfg,
             &m,
             &FloorInput {
-                v_mps: 15.0,
-                r_m: 55.0,
-                i_law_a: 0.0,
-                a_plan_mps2: 2.0,
-                emergency: false,
-                was_active: false,
                 lead: Some(lead),
+                ..at(15.0, 55.0, 0.0, 2.0)
             },
         );
         let want = 1.0 + 25.0 / (2.0 * 8.5);
         assert!(f.active && (f.a_req_mps2 - want).abs() < 1e-9, "{f:?}");
         // A lead about to stop: only the stop point counts.
-        let stopping = LeadMotion {
+        let stopping = Estimate {
             v_lead_mps: 1.0,
             ..lead
         };
@@ -272,15 +202,7 @@ mod tests {
             &m,
             &FloorInput {
                 lead: Some(stopping),
-                ..FloorInput {
-                    v_mps: 15.0,
-                    r_m: 55.0,
-                    i_law_a: 0.0,
-                    a_plan_mps2: 2.0,
-                    emergency: false,
-                    was_active: false,
-                    lead: None,
-                }
+                ..at(15.0, 55.0, 0.0, 2.0)
             },
         );
         assert!((f.a_req_mps2 - 225.0 / 110.0).abs() < 1e-9);
@@ -298,13 +220,8 @@ mod tests {
                 &cfg,
                 &m,
                 &FloorInput {
-                    v_mps: v,
-                    r_m: r,
-                    i_law_a: 0.0,
-                    a_plan_mps2: 1.0,
-                    emergency: false,
                     was_active: active,
-                    lead: None,
+                    ..at(v, r, 0.0, 1.0)
                 },
             );
             active = f.active;

@@ -125,25 +125,16 @@ impl Plan {
     /// distance at engagement, `A_max` raised up to `a_emergency_mps2` if
     /// A20 needs it, an error beyond.
     pub fn paper(cfg: &ControllerConfig, v_mps: f64, l_s_m: f64) -> Result<Self, PlanError> {
-        if l_s_m.partial_cmp(&cfg.plan_min_m).is_none_or(|o| o.is_lt()) {
-            return Err(PlanError::TooClose(l_s_m));
+        // Plan::new with no capacity limit is the paper's plan, except that
+        // beyond the emergency limit the paper has no stop to offer.
+        let plan = Plan::new(cfg, v_mps, l_s_m, f64::INFINITY)?;
+        if plan.short {
+            return Err(PlanError::Pattern(PatternError::Infeasible {
+                a_max_mps2: cfg.a_emergency_mps2,
+                a_required_mps2: Pattern::required_a_max(v_mps, l_s_m),
+            }));
         }
-        let plan = |pattern, raised| Plan {
-            pattern,
-            t_s: 0.0,
-            short: false,
-            raised,
-            s_start_m: 0.0,
-        };
-        match Pattern::new(v_mps, cfg.a_max_mps2, l_s_m) {
-            Ok(p) => Ok(plan(p, false)),
-            Err(PatternError::Infeasible {
-                a_required_mps2, ..
-            }) if a_required_mps2 <= cfg.a_emergency_mps2 => {
-                Ok(plan(Pattern::new(v_mps, a_required_mps2, l_s_m)?, true))
-            }
-            Err(e) => Err(e.into()),
-        }
+        Ok(plan)
     }
 
     /// Starts the plan at odometry distance `s_m`.

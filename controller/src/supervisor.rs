@@ -32,7 +32,7 @@ use can_defs::{CtrlState, FaultCode};
 use crate::brake_model::BrakeModel;
 use crate::config::{ControlLaw, ControllerConfig};
 use crate::estimate::{Estimate, Estimator, GapSource, SpeedSource};
-use crate::floor::{FloorInput, FloorOut, LeadMotion, floor};
+use crate::floor::{FloorInput, FloorOut, floor};
 use crate::guard::guard;
 use crate::law::{self, PidState};
 use crate::network::Network;
@@ -295,8 +295,7 @@ impl Controller {
         }
     }
 
-    fn start_braking(&mut self, plan: Plan, flags: &mut Flags) {
-        flags.a_max_raised = plan.raised;
+    fn start_braking(&mut self, plan: Plan) {
         self.plan = Some(plan.starting_at(self.s_trav_m));
         self.stopped_s = 0.0;
         self.pid = PidState::default();
@@ -357,16 +356,7 @@ impl Controller {
         // 2. The state.
         let takeover = driver
             .map(|d| !d.armed || d.brake_pedal || d.accel_pedal_pct > self.cfg.accel_override_pct);
-        self.transition(
-            v_meas,
-            driver,
-            lead,
-            &est,
-            takeover,
-            inp.io_fault,
-            dt,
-            &mut flags,
-        );
+        self.transition(v_meas, driver, lead, &est, takeover, inp.io_fault, dt);
         if self.state == CtrlState::Standby {
             self.est.forget_lead();
         }
@@ -472,7 +462,6 @@ impl Controller {
         takeover: Option<bool>,
         io_fault: Option<FaultCode>,
         dt: f64,
-        flags: &mut Flags,
     ) {
         let braking = matches!(self.state, CtrlState::Braking | CtrlState::Holding);
         if takeover == Some(true) {
@@ -528,7 +517,7 @@ impl Controller {
                     Plan::paper(&self.cfg, v, l_s)
                 };
                 match planned {
-                    Ok(plan) => self.start_braking(plan, flags),
+                    Ok(plan) => self.start_braking(plan),
                     // Moving towards a stopped car that we cannot stop
                     // short of: brake all the same.
                     Err(_) => self.enter_fault(FaultCode::PatternInfeasible, true),
@@ -614,8 +603,7 @@ impl Controller {
         {
             let moved = plan.stop_point_moved_m(self.s_trav_m, r);
             if moved.abs() > self.cfg.replan_tol_m
-                && let Ok(new) =
-                    plan.replanned(&self.cfg, moved, self.brake.capacity_mps2(self.cfg.i_max_a))
+                && let Ok(new) = plan.replanned(&self.cfg, moved, out.gap.capacity_mps2)
             {
                 self.plan = Some(new);
             }
@@ -720,12 +708,7 @@ impl Controller {
                     a_plan_mps2: plan.pattern.a_max_mps2(),
                     emergency: (plan.raised || plan.short) && !est.lead_stopped,
                     was_active: self.floor_active,
-                    lead: (!est.lead_stopped && est.v_lead_mps.is_finite()).then_some(LeadMotion {
-                        gap_m: est.gap_m,
-                        closing_mps: est.closing_mps,
-                        v_lead_mps: est.v_lead_mps,
-                        a_lead_mps2: est.a_lead_mps2,
-                    }),
+                    lead: (!est.lead_stopped && est.v_lead_mps.is_finite()).then_some(*est),
                 },
             );
             self.floor_active = f.active;
