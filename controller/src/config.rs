@@ -155,6 +155,10 @@ pub struct ControllerConfig {
     /// Fastest the pattern clock may run when re-anchored to the measured
     /// distance, times real time.
     pub clock_rate_max: f64,
+    /// How far ahead on the pattern the brake model's feedforward reads the
+    /// deceleration, s: the loop's, the actuator's and the pressure's
+    /// delays together (gap feedback only).
+    pub ff_preview_s: f64,
     /// Largest difference between a radar distance and the dead-reckoned
     /// one that is believed at once, m.
     pub radar_jump_m: f64,
@@ -222,6 +226,7 @@ impl Default for ControllerConfig {
             kx_per_s: 0.5,
             learn_gain_max: 0.05,
             clock_rate_max: 2.0,
+            ff_preview_s: 0.2,
             radar_jump_m: 1.0,
             radar_confirm_s: 0.2,
             replan_tol_m: 0.3,
@@ -346,6 +351,7 @@ impl ControllerConfig {
         c.within("kx_per_s", self.kx_per_s, 0.0, 2.0);
         c.within("learn_gain_max", self.learn_gain_max, 0.001, 0.5);
         c.within("clock_rate_max", self.clock_rate_max, 1.0, 5.0);
+        c.within("ff_preview_s", self.ff_preview_s, 0.0, 1.0);
         c.within("radar_jump_m", self.radar_jump_m, 0.1, 10.0);
         c.within("radar_confirm_s", self.radar_confirm_s, 0.0, 1.0);
         c.within("replan_tol_m", self.replan_tol_m, 0.05, 10.0);

@@ -11,13 +11,17 @@
 //! the brake weaker than the plan assumed, the capacity share
 //! `a_capacity_share` of what `i_max` gives takes the place of `A_max`.)
 //! The floor then raises the command to the current that gives
-//! `(1 + floor_margin) a_req`, up to `i_max`, until `a_req` has fallen back
-//! below 80 % of the engagement level.
+//! `a_req + floor_margin (a_req - c)`, up to `i_max`, until `a_req` has
+//! fallen back below 80 % of the engagement level; `c >= 0` is what the car
+//! slows by with the brake off (the brake model's offset, 0 on a
+//! downgrade), so the margin is on the brake's share only.
 //!
 //! Recomputed every cycle, the floor is itself a stopping law: holding
-//! `a = (1 + m) v^2 / 2 r` makes `v^2` proportional to `r^(1 + m)`, so speed
-//! and distance reach zero together at the stop point rather than short of
-//! it. Past the stop point the floor is always engaged and `r` counts as
+//! `a = a_req + m (a_req - c)` gives `d(v^2)/dr = (1 + m) v^2 / r - 2 m c`,
+//! whose solutions are `v^2 = 2 c r + A r^(1 + m)`: speed and distance reach
+//! zero together at the stop point, the car coasting into it at the end,
+//! rather than short of it (a margin on the whole of `a_req` would stop an
+//! uphill car short, `v^2` falling below the coasting line `2 c r`). Past the stop point the floor is always engaged and `r` counts as
 //! 5 cm, so that a car creeping past is braked firmly but not with a jolt.
 
 use crate::brake_model::BrakeModel;
@@ -118,7 +122,11 @@ pub fn floor(cfg: &ControllerConfig, model: &BrakeModel, inp: &FloorInput) -> Fl
     if !past && (f.a_req_mps2 < threshold || f.a_req_mps2 <= f.a_cmd_mps2 && !was_active) {
         return f;
     }
-    let a_want = (1.0 + cfg.floor_margin) * f.a_req_mps2;
+    // The margin goes on the brake's share only: where the car slows by
+    // itself (c > 0, an upgrade, the clutch out) a margin on the whole of
+    // `a_req` would take off speed the brake cannot give back.
+    let c = model.decel_off_mps2().max(0.0);
+    let a_want = f.a_req_mps2 + cfg.floor_margin * (f.a_req_mps2 - c).max(0.0);
     f.active = true;
     f.i_floor_a = model.current_for(a_want).min(cfg.i_max_a);
     f.beyond_capacity = capacity < a_want;
@@ -157,7 +165,8 @@ mod tests {
         // (1 + m) a_req.
         let f = floor(&cfg, &m, &at(v, 0.4 * r, 0.0, a_plan));
         assert!(f.active && !f.beyond_capacity);
-        let want = (1.0 + cfg.floor_margin) * 1.25 * a_plan;
+        let c = m.decel_off_mps2();
+        let want = 1.25 * a_plan + cfg.floor_margin * (1.25 * a_plan - c);
         assert!((m.decel_mps2(f.i_floor_a) - want).abs() < 1e-9);
         // Not when the law already brakes harder than needed.
         assert!(!floor(&cfg, &m, &at(v, 0.4 * r, 2.0, a_plan)).active);
@@ -166,6 +175,46 @@ mod tests {
         assert!(f.active && f.beyond_capacity && f.i_floor_a == cfg.i_max_a);
         // At rest, nothing to do.
         assert!(!floor(&cfg, &m, &at(0.0, -1.0, 0.0, a_plan)).active);
+    }
+
+    #[test]
+    fn held_to_the_end_it_stops_at_the_point_uphill_and_down() {
+        // The floor as the only law (engaged from the start, behind a plan
+        // of A_max 0.1, and kept), the model exact: the car slows by c (an
+        // upgrade, c = 1.0; flat; a downgrade, c = -0.4) plus what the
+        // floor's current gives, from 7 m/s with 20 m to go (a_req 1.2).
+        let cfg = ControllerConfig::default();
+        for c in [1.0, 0.15, -0.4] {
+            let m = BrakeModel::new(BrakeModelConfig {
+                decel_off_mps2: c,
+                ..BrakeModelConfig::default()
+            });
+            let (mut v, mut r, dt) = (7.0f64, 20.0f64, 1e-3);
+            let mut was_active = false;
+            let mut steps = 0;
+            while v > cfg.v_stopped_mps && steps < 100_000 {
+                steps += 1;
+                let f = floor(
+                    &cfg,
+                    &m,
+                    &FloorInput {
+                        was_active,
+                        ..at(v, r, 0.0, 0.1)
+                    },
+                );
+                was_active = f.active;
+                // Disengaged (only at the very end), the car is kept from
+                // speeding up.
+                let a = if f.active {
+                    m.decel_mps2(f.i_floor_a)
+                } else {
+                    c.max(0.0)
+                };
+                v -= a * dt;
+                r -= v * dt;
+            }
+            assert!(r.abs() < 0.1, "c = {c}: stopped {r} m from the point");
+        }
     }
 
     #[test]

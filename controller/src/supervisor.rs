@@ -618,11 +618,17 @@ impl Controller {
         // pattern asks, the reference is the speed from which it coasts
         // exactly to the stop point, sqrt(2 c r).
         let c = self.brake.decel_off_mps2();
+        // The feedforward's deceleration, `ff_preview_s` ahead on the
+        // pattern: what is commanded now is felt only after the loop's,
+        // the actuator's and the pressure's delays.
+        let t_ff = plan.t_s + self.cfg.ff_preview_s;
+        let mut a_ff = plan.pattern.at(t_ff).a_mps2;
         if gap_mode && c > 0.0 && r.is_finite() {
             let v_coast = (2.0 * c * r.max(0.0)).sqrt();
             if v_coast > p.v_mps {
                 p.v_mps = v_coast;
                 p.a_mps2 = p.a_mps2.max(c);
+                a_ff = p.a_mps2;
             }
         }
         out.v_des_mps = p.v_mps;
@@ -674,14 +680,14 @@ impl Controller {
             }
             // The branch of the hysteresis the pattern drives the actuator
             // along: rising until the peak deceleration, falling after.
-            let rising = plan.t_s <= plan.pattern.t0_s() + plan.pattern.t1_s();
+            let rising = t_ff <= plan.pattern.t0_s() + plan.pattern.t1_s();
             // Along the path the pattern asks for dv/dt = v dV_d/ds =
             // -G_d v / V_d: a car behind the pattern in speed at this point
             // needs less deceleration than G_d, one ahead of it more.
             let a_path = if p.v_mps > 0.0 && v.is_finite() {
-                p.a_mps2 * (v / p.v_mps).clamp(0.0, 1.5)
+                a_ff * (v / p.v_mps).clamp(0.0, 1.5)
             } else {
-                p.a_mps2
+                a_ff
             };
             let i_model = if rising {
                 self.brake.current_for(a_path)
@@ -1261,6 +1267,40 @@ mod tests {
             assert!(rolled <= 0.05, "{c_off}: rolled {rolled} m after the stop");
             assert_eq!(state, CtrlState::Holding, "{c_off}");
         }
+    }
+
+    #[test]
+    fn the_feedforward_reads_the_pattern_ahead_by_the_preview() {
+        // Two controllers with no network, driven alike along the pattern:
+        // with the preview, the model's current is the one for G_d
+        // `ff_preview_s` later, so it starts to rise that much earlier.
+        let run = |preview: f64| {
+            let cfg = ControllerConfig {
+                ff_preview_s: preview,
+                ..ControllerConfig::default()
+            };
+            let mut c = Controller::with_network(cfg, Network::zeros());
+            let (mut first_rise, mut i_coast) = (None, None);
+            let (mut x, mut v) = (0.0, V0);
+            for k in 0..60 {
+                let o = c.step(&inputs(v, 43.0 - x), DT);
+                if o.state == CtrlState::Braking {
+                    let i0 = *i_coast.get_or_insert(o.i_ff_a);
+                    if first_rise.is_none() && o.i_ff_a > i0 + 1e-3 {
+                        first_rise = Some(k);
+                    }
+                    // Follow the pattern exactly.
+                    v = o.v_des_mps;
+                }
+                x += v * DT;
+            }
+            first_rise
+        };
+        let (late, early) = (run(0.0), run(0.2));
+        assert!(
+            matches!((late, early), (Some(l), Some(e)) if l == e + 2),
+            "{late:?} {early:?}"
+        );
     }
 
     #[test]

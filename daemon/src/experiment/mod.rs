@@ -547,9 +547,8 @@ pub struct SweepPoint {
     /// m/s^2 (None: it stands from the start).
     pub lead_decel_mps2: Option<f64>,
     /// The stop can be made: coasting alone does not stop short of the
-    /// target, and the brake at i_max gives at least the constant
-    /// deceleration from the initial speed to the target (see
-    /// [`feasible`]).
+    /// target, and the brake at i_max from the earliest moment anything
+    /// could react stops at or short of it (see [`feasible`]).
     pub feasible: bool,
 }
 
@@ -644,40 +643,40 @@ fn target_x_m(sc: &Scenario) -> f64 {
     lead_stop - sc.controller.stop_gap_m
 }
 
-/// Whether the stop can be made at all: (1) the car coasting with the
-/// brake off (grade, rolling resistance, drag, the engine if held; the
-/// plant model itself, 1 ms steps) does not come to rest short of the
-/// target, and (2) the brake at `i_max` on the rising branch, limited by
-/// the tyres, with the resistances at the initial speed, gives at least
-/// the constant deceleration `v0^2 / 2 x` that stops at the target from the
-/// start; for a braking lead, from `LEAD_REACTION_S` after it starts to
-/// brake (nothing can know of its braking before it begins, and the radar
-/// needs a few cycles to see it).
+/// Whether the stop can be made at all, by the plant model itself (1 ms
+/// steps): (1) the car coasting with the brake off (grade, rolling
+/// resistance, drag, the engine if held) does not come to rest short of the
+/// target, and (2) the brake commanded to `i_max` at the earliest moment
+/// anything could react, through the actuator's dead time, lag and
+/// hysteresis and limited by the tyres, brings the car to rest at or short
+/// of it. The earliest moment is the start for a standing lead and
+/// `LEAD_REACTION_S` after a braking lead begins to brake (nothing can know
+/// of its braking before it begins, and the radar needs a few cycles to see
+/// it).
 pub fn feasible(sc: &Scenario) -> bool {
     let x_t = target_x_m(sc);
-    let mut car = vplant::vehicle::Vehicle::new(sc.vehicle, sc.road, sc.drive);
-    let mut t = 0.0;
-    while car.motion().v_mps > 0.0 && car.motion().x_m <= x_t && t < 600.0 {
-        car.step(0.0, 1e-3);
-        t += 1e-3;
-    }
-    let coasts_past = car.motion().x_m > x_t;
-    let car = vplant::vehicle::Vehicle::new(sc.vehicle, sc.road, sc.drive);
-    let a = &sc.actuator;
-    let i_max = sc.controller.i_max_a;
-    let p_max =
-        (a.gain_pa_per_a * (i_max - a.hysteresis_a / 2.0 - a.i_dead_a)).clamp(0.0, a.p_max_pa);
-    let v0 = sc.vehicle.v0_kph / 3.6;
-    let f = car.resistances(v0);
-    let decel_max =
-        (car.brake_force_n(p_max) + f.roll_n - f.aero_n - f.grade_n - f.drive_n) / car.mass_kg();
-    let x_avail = if sc.lead.v_kph > 0.0 {
-        x_t - v0 * (sc.lead.brake_at_s + LEAD_REACTION_S)
-    } else {
-        x_t
+    let dt = 1e-3;
+    let rest_x = |t_brake_s: Option<f64>| {
+        let mut car = vplant::vehicle::Vehicle::new(sc.vehicle, sc.road, sc.drive);
+        let mut act = vplant::actuator::Actuator::new(sc.actuator, dt);
+        let mut t = 0.0;
+        while car.motion().v_mps > 0.0 && car.motion().x_m <= x_t && t < 600.0 {
+            let i = match t_brake_s {
+                Some(tb) if t >= tb => sc.controller.i_max_a,
+                _ => 0.0,
+            };
+            let p = act.step(i, dt);
+            car.step(p, dt);
+            t += dt;
+        }
+        car.motion().x_m
     };
-    let needed = v0 * v0 / (2.0 * x_avail.max(1e-3));
-    coasts_past && decel_max >= needed
+    let t_react = if sc.lead.v_kph > 0.0 {
+        sc.lead.brake_at_s + LEAD_REACTION_S
+    } else {
+        0.0
+    };
+    rest_x(None) > x_t && rest_x(Some(t_react)) <= x_t
 }
 
 /// The scenario of a sweep point: `base` (step 2) with the car, road and

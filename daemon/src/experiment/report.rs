@@ -717,9 +717,10 @@ pub fn write_sweep(
     let _ = writeln!(
         md,
         "**Feasible** ({fe} of {n} points): coasting alone, brake off (the plant model: grade, rolling resistance, drag, the engine if \
-         held), does not come to rest short of the target, *and* the brake at i_max (rising branch, tyre-limited, with the \
-         resistances at the initial speed) gives at least the constant deceleration v0^2 / 2x that stops at the target from the \
-         start (behind a braking lead, from {LEAD_REACTION_S} s after it begins to brake: nothing can know of it before). Where coasting alone stops short (steep upgrades with the clutch out), no brake can reach the target; the stop \
+         held), does not come to rest short of the target, *and* the brake commanded to i_max at the earliest moment anything \
+         could react (the plant model again: the actuator's dead time, lag and hysteresis, the tyres) brings the car to rest at or \
+         short of it: from the start behind a standing lead, from {LEAD_REACTION_S} s after a braking lead begins to brake (nothing \
+         can know of it before, and the radar needs a few cycles to see it). Where coasting alone stops short (steep upgrades with the clutch out), no brake can reach the target; the stop \
          error figures are over the feasible points, collisions and roll over all.\n"
     );
     let _ = writeln!(
