@@ -27,6 +27,9 @@ pub struct LawOut {
     pub i_fb_a: f64,
     /// The network's output was not finite: feedback only.
     pub nan_fallback: bool,
+    /// The share of `F` in the command (1 in the paper's law; see
+    /// [`learn`]), so that learning follows the command's own gradient.
+    pub ff_share: f64,
     /// The forward pass, for the learning step.
     pub forward: Forward,
 }
@@ -84,6 +87,7 @@ pub fn command(
         i_ff_a: i_ff,
         i_fb_a: if i_fb.is_finite() { i_fb } else { 0.0 },
         nan_fallback,
+        ff_share: 1.0,
         forward: fw,
     }
 }
@@ -99,9 +103,13 @@ pub fn command(
 /// `k` is capped at `learn_gain_max` (0.05: 0.5 rad/s at `K_p = 1`,
 /// 100 ms), whatever `eta` and `s` are. The paper's law (`gap_feedback`
 /// off) takes eqn 2 as it stands.
+///
+/// In felbrake's law the command carries `sigma F` rather than `F`
+/// (`sigma = ff_share`, see [`feedforward_share`]), so its gradient is
+/// `sigma dF/dW`: the step and the gain bound use it.
 pub fn learn(cfg: &ControllerConfig, net: &mut Network, out: &LawOut) -> bool {
     let g = net.gradient(&out.forward);
-    let s = cfg.network.output_scale_a;
+    let s = cfg.network.output_scale_a * out.ff_share;
     let mut step = cfg.eta * s * out.i_fb_a;
     if cfg.gap_feedback {
         let g2 = g.w1.norm_squared() + g.b1.norm_squared() + g.w2.norm_squared() + g.b2 * g.b2;
@@ -111,4 +119,70 @@ pub fn learn(cfg: &ControllerConfig, net: &mut Network, out: &LawOut) -> bool {
         }
     }
     net.apply(&g, step)
+}
+
+/// The network's share of the command in felbrake's law, `sigma = G_d /
+/// g_norm` within [0, 1].
+///
+/// The brake model's inverse carries the bulk of the feedforward; what it
+/// misses (the hysteresis, the lags, a brake model still converging) grows
+/// with the pressure, that is with `G_d`. Scaled by `sigma`, the network
+/// adds nothing where the pattern asks for no deceleration (T0, the end of
+/// the stop), so it cannot learn a constant offset that delays the onset
+/// of braking (the step-2 weights had learned `F(V_d, 0) = -0.5 A`, which
+/// held the command below the actuator's threshold until `G_d` reached
+/// about 0.8 m/s^2), and its gradients at different points of a stop are
+/// weighted by how hard the brake works there.
+pub fn feedforward_share(cfg: &ControllerConfig, p: &PatternPoint) -> f64 {
+    let g = cfg.network.g_norm_mps2;
+    if g > 0.0 && p.a_mps2.is_finite() {
+        (p.a_mps2 / g).clamp(0.0, 1.0)
+    } else {
+        0.0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn at(v_mps: f64, a_mps2: f64) -> PatternPoint {
+        PatternPoint {
+            v_mps,
+            a_mps2,
+            s_m: 0.0,
+        }
+    }
+
+    #[test]
+    fn the_networks_share_grows_with_g_d_from_zero() {
+        let cfg = ControllerConfig::default();
+        let g = cfg.network.g_norm_mps2;
+        assert_eq!(feedforward_share(&cfg, &at(8.0, 0.0)), 0.0);
+        assert!((feedforward_share(&cfg, &at(8.0, 0.5 * g)) - 0.5).abs() < 1e-12);
+        assert_eq!(feedforward_share(&cfg, &at(8.0, 2.0 * g)), 1.0);
+        assert_eq!(feedforward_share(&cfg, &at(8.0, f64::NAN)), 0.0);
+    }
+
+    #[test]
+    fn learning_follows_the_gradient_of_the_share_it_has() {
+        // Eqn 2 on sigma F: the step is sigma times the paper's, as long as
+        // the gain bound does not bind (a small eta).
+        let cfg = ControllerConfig {
+            eta: 1e-5,
+            ..ControllerConfig::default()
+        };
+        let net = Network::random(3);
+        let p = at(6.0, 1.0);
+        let mut pid = PidState::default();
+        let mut out = command(&cfg, &net, &mut pid, &p, 0.4, 0.1);
+        out.ff_share = feedforward_share(&cfg, &p);
+        let mut learned = net;
+        assert!(learn(&cfg, &mut learned, &out));
+        let mut expect = net;
+        let step = cfg.eta * cfg.network.output_scale_a * out.ff_share * out.i_fb_a;
+        expect.apply(&net.gradient(&out.forward), step);
+        assert!(learned.distance(&expect) < 1e-15);
+        assert!(learned.distance(&net) > 0.0);
+    }
 }

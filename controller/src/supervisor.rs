@@ -694,7 +694,8 @@ impl Controller {
             } else {
                 self.brake.current_for_falling(a_path)
             };
-            terms.i_ff_a = net_share * terms.i_ff_a + i_model;
+            terms.ff_share = law::feedforward_share(&self.cfg, &p);
+            terms.i_ff_a = net_share * terms.ff_share * terms.i_ff_a + i_model;
         }
         out.flags.nan_fallback = terms.nan_fallback;
         out.i_fb_a = terms.i_fb_a;
@@ -732,13 +733,22 @@ impl Controller {
         }
 
         // Learning frozen where it would push further into saturation: below
-        // 0 the brake cannot release any more, above i_max it cannot press
-        // harder (the paper's unstable "negative pressure" learning); and,
+        // 0 (the actuator's threshold, with the gap feedback) the brake
+        // cannot release any more, above i_max it cannot press harder (the
+        // paper's unstable "negative pressure" learning); and,
         // with the gap feedback, wherever the command is not the law's own
-        // or the error is not a measured one.
+        // or the error is not a measured one. Below the threshold the
+        // current builds no pressure, the loop's gain is zero, and learning
+        // there only drives F(V_d, 0) down until the next onset of the
+        // pattern comes late.
         let i_fb = terms.i_fb_a;
+        let i_floor_a = if gap_mode {
+            self.cfg.brake.i_threshold_a
+        } else {
+            0.0
+        };
         let pushes_into_saturation =
-            (raw < 0.0 && i_fb < 0.0) || (raw > self.cfg.i_max_a && i_fb > 0.0);
+            (raw < i_floor_a && i_fb < 0.0) || (raw > self.cfg.i_max_a && i_fb > 0.0);
         let not_the_laws = gap_mode
             && (net_share < 1.0
                 || out.gap.floor.active
@@ -752,6 +762,7 @@ impl Controller {
             && !pushes_into_saturation
             && !below_cutoff
             && !not_the_laws
+            && terms.ff_share > 0.0
             && self.cfg.eta > 0.0;
         if may_learn {
             *pending = Some(terms);
@@ -1301,6 +1312,31 @@ mod tests {
             matches!((late, early), (Some(l), Some(e)) if l == e + 2),
             "{late:?} {early:?}"
         );
+    }
+
+    #[test]
+    fn the_network_adds_nothing_where_the_pattern_asks_no_deceleration() {
+        // A network with F = -0.5 A everywhere (an offset learned under a
+        // wrong brake prior): in T0 (G_d = 0) the feedforward is the brake
+        // model's current alone, so the onset is not delayed.
+        let mut net = Network::zeros();
+        net.b2 = -0.5 / ControllerConfig::default().network.output_scale_a;
+        let mut c = Controller::with_network(ControllerConfig::default(), net);
+        let mut m = Controller::with_network(ControllerConfig::default(), Network::zeros());
+        for k in 0..3 {
+            let i = inputs(V0, 43.0 - V0 * DT * f64::from(k));
+            let (o, z) = (c.step(&i, DT), m.step(&i, DT));
+            if o.state == CtrlState::Braking {
+                assert_eq!(o.a_des_mps2, 0.0);
+                assert!(
+                    (o.i_ff_a - z.i_ff_a).abs() < 1e-12,
+                    "{} {}",
+                    o.i_ff_a,
+                    z.i_ff_a
+                );
+            }
+        }
+        assert!(c.feedforward_a(&PatternPoint::default()) < -0.4);
     }
 
     #[test]

@@ -34,14 +34,15 @@ fn kill_9_at_random_moments_leaves_readable_logs_and_whole_weights() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = config(dir.path());
     let weights = dir.path().join("weights.json");
-    // Deterministic "random" kill times between 0.3 and 1.5 s.
+    // Deterministic "random" kill times between 0.3 and 3 s (learning,
+    // and so saving, begins with the pattern's ramp, about 1 s in).
     let mut x = 0x9E37_79B9_7F4A_7C15u64;
     let mut saw_weights = false;
     for run in 0..8 {
         x ^= x << 13;
         x ^= x >> 7;
         x ^= x << 17;
-        let ms = 300 + x % 1200;
+        let ms = 300 + x % 2700;
         let prefix = format!("run{run}");
         let mut child = Command::new(FELBRAKE)
             .args([
