@@ -43,6 +43,7 @@
 //! ```
 #![deny(missing_docs)]
 
+pub mod backlash;
 pub mod brake_model;
 pub mod config;
 pub mod estimate;

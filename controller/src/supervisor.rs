@@ -29,6 +29,7 @@
 
 use can_defs::{CtrlState, FaultCode};
 
+use crate::backlash::Backlash;
 use crate::brake_model::BrakeModel;
 use crate::config::{ControlLaw, ControllerConfig};
 use crate::estimate::{Estimate, Estimator, GapSource, SpeedSource};
@@ -61,6 +62,15 @@ pub struct DriverInputs {
     /// Accelerator position, %.
     pub accel_pedal_pct: f64,
 }
+
+/// How far below the pattern the car may be before the pattern's speeds
+/// are scaled down to it, m/s: with `K_p` = 1 A per m/s the feedback
+/// releases at most 0.3 A below the feedforward for it.
+const V_SCALE_SLACK_MPS: f64 = 0.3;
+
+/// Changes of the wanted current smaller than this leave the actuator's
+/// play where it is, A (the radar's and the wheels' noise through K_p).
+const BACKLASH_DEADBAND_A: f64 = 0.02;
 
 /// One cycle's inputs. `None` means no valid, fresh value (the caller checks
 /// freshness against its timeouts).
@@ -127,6 +137,9 @@ pub struct GapTerms {
     pub i_hold_a: f64,
     /// In the terminal phase.
     pub terminal: bool,
+    /// The pattern's speeds are followed scaled by this, `k <= 1`
+    /// (ratcheted down when the car is slower than the pattern).
+    pub v_scale: f64,
 }
 
 /// Everything one step computed.
@@ -185,6 +198,10 @@ pub struct Controller {
     brake: BrakeModel,
     terminal: Terminal,
     floor_active: bool,
+    /// The pattern's speeds are followed scaled by this (see `braking`).
+    v_scale: f64,
+    /// The actuator's play as the commands sent have moved it.
+    backlash: Backlash,
     /// The current held while Holding, A.
     i_hold_a: f64,
     /// Distance travelled by the speed estimate, m (odometry).
@@ -219,6 +236,8 @@ impl Controller {
             brake: BrakeModel::new(cfg.brake),
             terminal: Terminal::new(),
             floor_active: false,
+            v_scale: 1.0,
+            backlash: Backlash::new(cfg.brake.hysteresis_a),
             i_hold_a: 0.0,
             s_trav_m: 0.0,
             p_prev_mpa: None,
@@ -301,6 +320,7 @@ impl Controller {
         self.pid = PidState::default();
         self.terminal = Terminal::new();
         self.floor_active = false;
+        self.v_scale = 1.0;
         self.state = CtrlState::Braking;
     }
 
@@ -392,6 +412,7 @@ impl Controller {
                 capacity_mps2: self.brake.capacity_mps2(self.cfg.i_max_a),
                 i_hold_a: 0.0,
                 terminal: false,
+                v_scale: 1.0,
             },
         };
         let mut pending = None;
@@ -411,7 +432,10 @@ impl Controller {
         // 4. Filter, then learn from what was sent.
         match target {
             // Released: handed back to the driver, at once.
-            None => self.i_prev_a = 0.0,
+            None => {
+                self.i_prev_a = 0.0;
+                self.backlash.observe(0.0);
+            }
             Some(i) => {
                 out.request = true;
                 out.i_cmd_a = guard(
@@ -423,9 +447,14 @@ impl Controller {
                     &mut out.flags,
                 );
                 self.i_prev_a = out.i_cmd_a;
+                self.backlash.observe(out.i_cmd_a);
             }
         }
-        if let Some(l) = pending {
+        // With the gap feedback, no learning from a cycle whose command the
+        // guard changed: the error then answers a command that was not the
+        // law's.
+        let guarded = out.flags.slew_limited || out.flags.saturated;
+        if let Some(l) = pending.filter(|_| !(self.cfg.gap_feedback && guarded)) {
             if law::learn(&self.cfg, &mut self.net, &l) {
                 out.learning = true;
                 self.updates += 1;
@@ -623,6 +652,28 @@ impl Controller {
         // the actuator's and the pressure's delays.
         let t_ff = plan.t_s + self.cfg.ff_preview_s;
         let mut a_ff = plan.pattern.at(t_ff).a_mps2;
+        // A car slower than the pattern where it is (the floor braked it,
+        // the brake was firmer than the model) cannot be sped up by the
+        // brake: releasing it to coast back to V_d, then braking again,
+        // is the jerk the pattern was meant to avoid. The pattern's speeds
+        // are followed scaled by `k = v / V_d` instead, ratcheted down and
+        // never up: the same stop point, the same shape in space,
+        // `k^2 G_d` of deceleration. Ratcheted only beyond a slack
+        // (`V_SCALE_SLACK_MPS`), so that the feedback still corrects small
+        // errors itself and a ratchet cannot chase the car down through
+        // the loop's own lag; above two cut-offs only, where the speed is
+        // the wheels' and `V_d` far from 0.
+        let cut = self.cfg.v_sensor_min_mps;
+        if gap_mode && p.v_mps > 2.0 * cut && est.v_mps.is_finite() && est.v_mps >= 0.0 {
+            self.v_scale = self.v_scale.min((est.v_mps + V_SCALE_SLACK_MPS) / p.v_mps);
+        }
+        if gap_mode {
+            let k = self.v_scale;
+            out.gap.v_scale = k;
+            p.v_mps *= k;
+            p.a_mps2 *= k * k;
+            a_ff *= k * k;
+        }
         if gap_mode && c > 0.0 && r.is_finite() {
             let v_coast = (2.0 * c * r.max(0.0)).sqrt();
             if v_coast > p.v_mps {
@@ -639,7 +690,6 @@ impl Controller {
         out.l_s_m = plan.pattern.l_s_m();
 
         // The velocity error, with the position term in gap mode.
-        let cut = self.cfg.v_sensor_min_mps;
         let (v, below_cutoff) = if gap_mode {
             let v = if est.v_mps.is_finite() {
                 est.v_mps
@@ -678,9 +728,6 @@ impl Controller {
             if cut > 0.0 {
                 net_share = ((p.v_mps - cut) / cut).clamp(0.0, 1.0);
             }
-            // The branch of the hysteresis the pattern drives the actuator
-            // along: rising until the peak deceleration, falling after.
-            let rising = t_ff <= plan.pattern.t0_s() + plan.pattern.t1_s();
             // Along the path the pattern asks for dv/dt = v dV_d/ds =
             // -G_d v / V_d: a car behind the pattern in speed at this point
             // needs less deceleration than G_d, one ahead of it more.
@@ -689,11 +736,9 @@ impl Controller {
             } else {
                 a_ff
             };
-            let i_model = if rising {
-                self.brake.current_for(a_path)
-            } else {
-                self.brake.current_for_falling(a_path)
-            };
+            // The rising branch's current: the hysteresis is taken up by
+            // the inverse of the play below, whichever way the law moves.
+            let i_model = self.brake.current_for(a_path);
             terms.ff_share = law::feedforward_share(&self.cfg, &p);
             terms.i_ff_a = net_share * terms.ff_share * terms.i_ff_a + i_model;
         }
@@ -725,6 +770,9 @@ impl Controller {
             if f.active {
                 i = i.max(f.i_floor_a);
             }
+            // The law and the floor speak of the rising branch; what is
+            // sent takes up the actuator's play ([`crate::backlash`]).
+            i = self.backlash.command(i, self.i_prev_a, BACKLASH_DEADBAND_A);
             let over = plan.t_s >= plan.pattern.duration_s();
             let t = Terminal::limit(&self.cfg, &self.brake, est, r, i, self.i_prev_a, over);
             out.gap.terminal = t.active;
@@ -1337,6 +1385,65 @@ mod tests {
             }
         }
         assert!(c.feedforward_a(&PatternPoint::default()) < -0.4);
+    }
+
+    #[test]
+    fn a_car_slower_than_the_pattern_follows_it_scaled_and_never_scaled_up() {
+        let mut c = Controller::with_network(ControllerConfig::default(), Network::zeros());
+        let (mut x, mut v) = (0.0, V0);
+        let mut last = None;
+        for k in 0..40 {
+            let o = c.step(&inputs(v, 43.0 - x), DT);
+            if o.state == CtrlState::Braking {
+                // Within the slack: followed as it is.
+                if k < 10 {
+                    assert_eq!(o.gap.v_scale, 1.0);
+                }
+                if let Some(scale) = last {
+                    // Scaled down to the car plus the slack, never up.
+                    assert!(o.gap.v_scale <= scale);
+                    if k == 11 {
+                        assert!(o.gap.v_scale < 1.0);
+                        assert!((o.v_des_mps - (v + V_SCALE_SLACK_MPS)).abs() < 1e-9);
+                    }
+                }
+                // From cycle 10 the car is 1 m/s slower than asked, then
+                // speeds back up to the pattern from cycle 20.
+                v = if (10..20).contains(&k) {
+                    o.v_des_mps / o.gap.v_scale - 1.0
+                } else {
+                    o.v_des_mps / o.gap.v_scale
+                };
+                last = Some(o.gap.v_scale);
+            }
+            x += v * DT;
+        }
+        assert!(last.is_some_and(|scale| scale < 1.0));
+    }
+
+    #[test]
+    fn with_the_gap_feedback_no_learning_from_a_guarded_command() {
+        // 1.5 m/s too fast asks for a step the slew limit cuts: the error
+        // answers a command that was not the law's, so no learning step;
+        // once the command is the law's own again, learning resumes.
+        let mut c = Controller::new(ControllerConfig {
+            slew_a_per_s: 2.0,
+            ..ControllerConfig::default()
+        });
+        braking(&mut c);
+        let mut x = V0 * DT;
+        let mut seen = (false, false);
+        for _ in 0..30 {
+            let o = c.step(&inputs(V0 + 1.5, 43.0 - x), DT);
+            x += (V0 + 1.5) * DT;
+            if o.flags.slew_limited || o.flags.saturated {
+                assert!(!o.learning, "{:?}", o.flags);
+                seen.0 = true;
+            } else if o.learning {
+                seen.1 = true;
+            }
+        }
+        assert!(seen.0 && seen.1, "{seen:?}");
     }
 
     #[test]

@@ -202,6 +202,14 @@ pub struct GapJson {
     pub i_hold_a: f64,
     /// In the terminal phase.
     pub terminal: bool,
+    /// The pattern's speeds are followed scaled by this (1 in logs from
+    /// before it existed).
+    #[serde(default = "one")]
+    pub v_scale: f64,
+}
+
+fn one() -> f64 {
+    1.0
 }
 
 fn fin(x: f64) -> Option<f64> {
@@ -228,6 +236,7 @@ impl GapJson {
             capacity_mps2: f(g.capacity_mps2),
             i_hold_a: f(g.i_hold_a),
             terminal: g.terminal,
+            v_scale: f(g.v_scale),
         }
     }
 }
