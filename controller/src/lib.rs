@@ -18,7 +18,8 @@
 //! re-anchored to the measured distance), [`brake_model`] (the brake's
 //! inverse, learned online), [`floor`] (a safety floor independent of the
 //! network), [`stop`] (the terminal phase and Holding on evidence),
-//! [`law`] and [`guard`].
+//! [`backlash`] (the inverse of the actuator's hysteresis), [`law`] and
+//! [`guard`].
 //!
 //! Nothing here does I/O or reads a clock: the caller passes the inputs and
 //! the cycle time, and [`Controller::step`] returns every internal term so
