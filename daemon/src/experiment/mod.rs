@@ -370,6 +370,9 @@ pub struct PaperResults {
     /// The weights after step 2 (the start of generalisation and adaptation).
     #[serde(skip)]
     pub weights_step2: Option<Network>,
+    /// The weights after step 2 of FEL as in the paper.
+    #[serde(skip)]
+    pub paper_weights_step2: Option<Network>,
 }
 
 impl PaperResults {
@@ -479,7 +482,7 @@ pub fn paper(
     mut progress: impl FnMut(&str),
 ) -> Result<PaperResults, ScenarioError> {
     let mut trials = Vec::new();
-    fel_sequence(Mode::Paper, o, &mut trials, &mut progress)?;
+    let (_, paper_w2) = fel_sequence(Mode::Paper, o, &mut trials, &mut progress)?;
     let (w1, w2) = fel_sequence(Mode::Felbrake, o, &mut trials, &mut progress)?;
 
     // The PID baseline, tuned once on the nominal car (step 2).
@@ -523,6 +526,7 @@ pub fn paper(
         pid,
         weights_step1: Some(w1),
         weights_step2: Some(w2),
+        paper_weights_step2: Some(paper_w2),
     })
 }
 

@@ -399,7 +399,73 @@ fn paper_figures(r: &PaperResults, dir: &Path) -> Result<Vec<(String, String)>, 
         name.into(),
         "Step 1: RMS velocity error and feedback share of the command by trial".into(),
     ));
+
+    if let (Some(w), Some(wp)) = (r.weights_step2, r.paper_weights_step2) {
+        let name = "fig_learned_f";
+        figure(
+            &dir.join(name),
+            "What the network learned, after step 2",
+            "V_d, km/h",
+            &[
+                Panel {
+                    y_label: "felbrake: sigma F, A".into(),
+                    lines: learned_f_lines(Mode::Felbrake, w),
+                },
+                Panel {
+                    y_label: "as in the paper: F, A".into(),
+                    lines: learned_f_lines(Mode::Paper, wp),
+                },
+            ],
+        )?;
+        figs.push((
+            name.into(),
+            "The network's part of the command after step 2, against V_d, one line per G_d: in felbrake's \
+             controller (on top of the brake model's inverse, scaled by sigma = G_d / g_norm) and as in the paper \
+             (the whole feedforward)"
+                .into(),
+        ));
+    }
     Ok(figs)
+}
+
+/// G_d of the learned-F figure's lines, m/s^2.
+const LEARNED_F_G_MPS2: [f64; 5] = [0.5, 1.0, 1.5, 2.0, 2.5];
+
+/// The network's part of the command over V_d from 1 to 60 km/h, one line
+/// per `LEARNED_F_G_MPS2`, for a mode's controller with weights `w`.
+fn learned_f_lines(mode: Mode, w: controller::Network) -> Vec<Line> {
+    let cfg = match mode {
+        Mode::Paper => controller::ControllerConfig {
+            gap_feedback: false,
+            ..controller::ControllerConfig::default()
+        },
+        Mode::Felbrake => controller::ControllerConfig::default(),
+    };
+    let c = controller::Controller::with_network(cfg, w);
+    LEARNED_F_G_MPS2
+        .iter()
+        .enumerate()
+        .map(|(k, &g)| Line {
+            label: format!("G_d {g} m/s²"),
+            points: (1..=60)
+                .map(|kph| {
+                    let p = controller::pattern::PatternPoint {
+                        v_mps: f64::from(kph) / 3.6,
+                        a_mps2: g,
+                        s_m: 0.0,
+                    };
+                    let share = if cfg.gap_feedback {
+                        controller::law::feedforward_share(&cfg, &p)
+                    } else {
+                        1.0
+                    };
+                    (f64::from(kph), share * c.feedforward_a(&p))
+                })
+                .collect(),
+            color: k,
+            dashed: false,
+        })
+        .collect()
 }
 
 /// Writes `summary.json`, `REPORT.md` and the figures of the paper run.
