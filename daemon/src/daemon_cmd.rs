@@ -59,10 +59,10 @@ pub struct RunArgs {
 
 /// Sets up tracing: to journald when started by systemd (JOURNAL_STREAM is
 /// set), to the terminal otherwise; RUST_LOG filters, default info.
-pub fn init_tracing() {
+pub fn init_tracing(default_level: &str) {
     use tracing_subscriber::prelude::*;
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default_level));
     if std::env::var_os("JOURNAL_STREAM").is_some()
         && let Ok(j) = tracing_journald::layer()
     {

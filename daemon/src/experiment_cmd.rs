@@ -32,6 +32,16 @@ pub enum ExperimentCmd {
         #[arg(long, default_value = "experiment-faults")]
         out: PathBuf,
     },
+    /// The weights felbrake ships: felbrake's controller after the paper's
+    /// step 1 (20 trials, seed 1), as JSON; `felbrake sim` and `felbrake
+    /// run` start from them. Regenerate after any change of the controller
+    /// or the plant: `felbrake experiment weights --out
+    /// daemon/weights/shipped.json` (a test compares).
+    Weights {
+        /// Where to write them.
+        #[arg(long)]
+        out: PathBuf,
+    },
     /// FEL against the baselines over random cars, roads and leads (grade,
     /// mass, pad and tyre friction, speed, A_max, clutch or torque held, a
     /// standing or a braking lead), hold on and off, on all cores with a
@@ -86,6 +96,12 @@ pub fn run(cmd: &ExperimentCmd) -> Result<()> {
             experiment::faults::write(&rows, &inputs, out, &command_line())
                 .with_context(|| format!("writing {}", out.display()))?;
             eprintln!("report: {}", out.join("REPORT.md").display());
+        }
+        ExperimentCmd::Weights { out } => {
+            let w = experiment::shipped_weights()?;
+            std::fs::write(out, w.to_json() + "\n")
+                .with_context(|| format!("writing {}", out.display()))?;
+            eprintln!("weights: {}", out.display());
         }
         ExperimentCmd::Sweep { out, points, seed } => {
             eprintln!("the paper's run first, for FEL's step-2 weights and the PID's gains");

@@ -147,7 +147,13 @@ fn quiet_broken_pipe(r: Result<()>) -> Result<()> {
 
 fn main() -> Result<()> {
     let cli = Cli::parse();
-    daemon_cmd::init_tracing();
+    // The simulation prints its own result; the daemon loop it runs for
+    // the log speaks only of what went wrong (RUST_LOG=info for the rest).
+    daemon_cmd::init_tracing(if matches!(cli.command, Command::Sim(_)) {
+        "warn"
+    } else {
+        "info"
+    });
     quiet_broken_pipe(match cli.command {
         Command::Run(args) => daemon_cmd::run_daemon(&args),
         Command::Replay(args) => replay_cmd::run(&args),

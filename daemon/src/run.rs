@@ -136,22 +136,20 @@ pub fn run(
     stop: Arc<AtomicBool>,
 ) -> Result<RunReport, RunError> {
     let mono = MonotonicClock;
+    let simulated = matches!(bus, BusChoice::Sim { .. });
     let loaded = weights::load(&cfg.paths.weights, cfg.controller.network.seed);
     let weights_source = match &loaded {
         Loaded::FromFile(_) => format!("loaded from {}", cfg.paths.weights.display()),
-        Loaded::Fresh(_) => format!(
-            "fresh from seed {} (no {})",
-            cfg.controller.network.seed,
+        Loaded::Shipped(_) => format!(
+            "the shipped weights (no {} yet; learning is saved there)",
             cfg.paths.weights.display()
         ),
         Loaded::Replaced(_, why) => {
-            tracing::error!("weights file unusable, replaced by a fresh initialisation: {why}");
-            format!(
-                "fresh from seed {}: the file was unusable: {why}",
-                cfg.controller.network.seed
-            )
+            tracing::error!("weights file unusable, replaced by the shipped weights: {why}");
+            format!("the shipped weights: the file was unusable: {why}")
         }
     };
+    tracing::info!("weights: {weights_source}");
     let node = ControlNode::new(
         Controller::with_network(cfg.controller, loaded.network()),
         cfg.can_rx,
@@ -332,9 +330,15 @@ pub fn run(
         }
     };
 
+    // A warning for a real brake unit; the simulated one is gone with us.
     if let Some(note) = shutdown_note(control.final_state) {
-        tracing::warn!("{note}");
-        say(level::WARNING, &note);
+        if simulated {
+            tracing::info!("{note}");
+            say(level::INFO, &note);
+        } else {
+            tracing::warn!("{note}");
+            say(level::WARNING, &note);
+        }
     }
     say(
         level::INFO,

@@ -17,9 +17,12 @@ pub struct SimArgs {
     /// Runs of the scenario, learning carried over.
     #[arg(long, default_value_t = 1)]
     pub trials: u32,
-    /// Start from these weights (a felbrake weights file).
-    #[arg(long)]
-    pub weights: Option<PathBuf>,
+    /// The weights to start from: `shipped` (felbrake's, trained by the
+    /// paper's step 1), `fresh` (the seeded initialisation of
+    /// `controller.network.seed`, for the paper's experiment from scratch)
+    /// or a felbrake weights file.
+    #[arg(long, default_value = "shipped", value_name = "shipped|fresh|FILE")]
+    pub weights: String,
     /// Save the weights after the last trial.
     #[arg(long)]
     pub save_weights: Option<PathBuf>,
@@ -90,10 +93,18 @@ fn print_summary(out: &mut impl Write, trial: u32, s: &Summary) -> Result<()> {
         s.peak_decel_mps2 / controller::G_MPS2,
         s.peak_jerk_mps3
     )?;
+    let state = match (s.final_state, s.stopped) {
+        (controller::CtrlState::Holding, _) => "the brake holds the car at the stop",
+        (controller::CtrlState::Braking, true) => {
+            "Braking, at rest (Holding is off in this scenario)"
+        }
+        (controller::CtrlState::Fault, _) => "Fault",
+        _ => "not holding",
+    };
+    writeln!(out, "  final state {:?}: {state}", s.final_state)?;
     writeln!(
         out,
-        "  final state {:?}; {} learning updates; commands rejected by the brake unit {}; frames rejected by felbrake {}",
-        s.final_state,
+        "  {} learning updates; commands rejected by the brake unit {}; frames rejected by felbrake {}",
         s.learning_updates,
         s.brake_unit.rx.rejected(),
         s.controller_rx.wheel_speeds.rejected()
@@ -143,8 +154,10 @@ fn write_log(sc: &Scenario, start: &Network, dir: &Path) -> Result<()> {
     };
     let r = felbrake::run::run(&cfg, &text, bus, &opts, Arc::new(AtomicBool::new(false)))?;
     for f in r.log.iter().flat_map(|l| l.files.iter()) {
-        eprintln!(
-            "MCAP log of the daemon's loop on this scenario: {}",
+        println!(
+            "MCAP log of the daemon's loop on this scenario: {}\n  \
+             look at it in Foxglove (File > Open local file), or replay it: felbrake replay {}",
+            f.display(),
             f.display()
         );
     }
@@ -154,15 +167,17 @@ fn write_log(sc: &Scenario, start: &Network, dir: &Path) -> Result<()> {
 /// Runs `felbrake sim`.
 pub fn run(a: &SimArgs) -> Result<()> {
     let sc = load_scenario(&a.scenario)?;
-    let mut ctrl = match &a.weights {
-        Some(p) => {
-            let text =
-                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-            let net =
-                Network::from_json(&text).with_context(|| format!("weights {}", p.display()))?;
+    let mut ctrl = match a.weights.as_str() {
+        "shipped" => Controller::with_network(
+            sc.controller,
+            felbrake::weights::shipped(sc.controller.network.seed),
+        ),
+        "fresh" => Controller::new(sc.controller),
+        p => {
+            let text = std::fs::read_to_string(p).with_context(|| format!("reading {p}"))?;
+            let net = Network::from_json(&text).with_context(|| format!("weights {p}"))?;
             Controller::with_network(sc.controller, net)
         }
-        None => Controller::new(sc.controller),
     };
     let mut out = std::io::stdout().lock();
     let trials = a.trials.max(1);

@@ -1,21 +1,35 @@
-//! The learned weights on disk: loaded at start (a corrupt or missing file
-//! is reported and replaced by a fresh initialisation, never a crash), saved
-//! atomically (temporary file, fsync, rename, fsync of the directory), so
-//! that the file is always the old or the new one.
+//! The learned weights on disk: loaded at start (a missing file means the
+//! weights felbrake ships, a corrupt one is reported and replaced by them,
+//! never a crash), saved atomically (temporary file, fsync, rename, fsync of
+//! the directory), so that the file is always the old or the new one.
+//!
+//! The shipped weights (`daemon/weights/shipped.json`, compiled in) are
+//! felbrake's controller after the paper's step 1, made by `felbrake
+//! experiment weights --out daemon/weights/shipped.json`; a test
+//! regenerates them and compares.
 
 use std::io::Write;
 use std::path::Path;
 
 use controller::{Network, WeightsError};
 
+/// The shipped weights' file, as compiled in.
+pub const SHIPPED_JSON: &str = include_str!("../weights/shipped.json");
+
+/// The shipped weights; a fresh initialisation from `seed` should the
+/// compiled-in file ever not parse (a test makes sure it does).
+pub fn shipped(seed: u64) -> Network {
+    Network::from_json(SHIPPED_JSON).unwrap_or_else(|_| Network::random(seed))
+}
+
 /// How the weights were obtained at start.
 #[derive(Debug)]
 pub enum Loaded {
     /// Read from the file.
     FromFile(Network),
-    /// No file yet: fresh weights from the seed.
-    Fresh(Network),
-    /// The file was unreadable or invalid: fresh weights, and why.
+    /// No file yet: the shipped weights.
+    Shipped(Network),
+    /// The file was unreadable or invalid: the shipped weights, and why.
     Replaced(Network, String),
 }
 
@@ -23,12 +37,13 @@ impl Loaded {
     /// The network, however obtained.
     pub fn network(&self) -> Network {
         match self {
-            Self::FromFile(n) | Self::Fresh(n) | Self::Replaced(n, _) => *n,
+            Self::FromFile(n) | Self::Shipped(n) | Self::Replaced(n, _) => *n,
         }
     }
 }
 
-/// Loads the weights file, or initialises from `seed`.
+/// Loads the weights file, or the shipped weights (`seed`: see
+/// [`shipped`]).
 pub fn load(path: &Path, seed: u64) -> Loaded {
     remove_stale_temporaries(path);
     match std::fs::read(path) {
@@ -38,13 +53,11 @@ pub fn load(path: &Path, seed: u64) -> Loaded {
                 .and_then(Network::from_json);
             match parsed {
                 Ok(n) => Loaded::FromFile(n),
-                Err(e) => {
-                    Loaded::Replaced(Network::random(seed), format!("{}: {e}", path.display()))
-                }
+                Err(e) => Loaded::Replaced(shipped(seed), format!("{}: {e}", path.display())),
             }
         }
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Loaded::Fresh(Network::random(seed)),
-        Err(e) => Loaded::Replaced(Network::random(seed), format!("{}: {e}", path.display())),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Loaded::Shipped(shipped(seed)),
+        Err(e) => Loaded::Replaced(shipped(seed), format!("{}: {e}", path.display())),
     }
 }
 
@@ -109,7 +122,10 @@ mod tests {
     fn save_load_round_trip_and_corrupt_files_are_replaced() {
         let d = tempfile::tempdir().unwrap();
         let p = d.path().join("sub/weights.json");
-        assert!(matches!(load(&p, 3), Loaded::Fresh(_)));
+        match load(&p, 3) {
+            Loaded::Shipped(m) => assert_eq!(m, shipped(3)),
+            other => panic!("{other:?}"),
+        }
         let n = Network::random(9);
         save(&p, &n).unwrap();
         match load(&p, 3) {
@@ -123,7 +139,7 @@ mod tests {
         .unwrap();
         match load(&p, 3) {
             Loaded::Replaced(m, why) => {
-                assert_eq!(m, Network::random(3));
+                assert_eq!(m, shipped(3));
                 assert!(why.contains("weights.json"), "{why}");
             }
             other => panic!("{other:?}"),
@@ -133,5 +149,12 @@ mod tests {
         // No temporary files left behind.
         let left: Vec<_> = std::fs::read_dir(p.parent().unwrap()).unwrap().collect();
         assert_eq!(left.len(), 1);
+    }
+
+    #[test]
+    fn the_shipped_weights_parse_and_are_not_the_fresh_ones() {
+        let n = Network::from_json(SHIPPED_JSON).unwrap();
+        assert_eq!(shipped(1), n);
+        assert_ne!(n, Network::random(1));
     }
 }

@@ -67,7 +67,7 @@ fn kill_9_at_random_moments_leaves_readable_logs_and_whole_weights() {
         assert!(!stderr.contains("unusable"), "run {run}: {stderr}");
         if saw_weights {
             assert!(
-                stderr.contains("loaded from") || !stderr.contains("fresh from seed"),
+                stderr.contains("loaded from") || !stderr.contains("the shipped weights"),
                 "run {run}: {stderr}"
             );
         }

@@ -167,7 +167,7 @@ fn a_run_on_simulated_time_is_reproducible_and_resumes_from_its_weights() {
     let dir = tempfile::tempdir().unwrap();
     let (cfg, text) = config(dir.path(), "");
     let a = run_sim(&cfg, &text, "step2", 120);
-    assert!(a.weights_source.starts_with("fresh"));
+    assert!(a.weights_source.starts_with("the shipped weights"));
     let log_a = only_file(&a);
     std::fs::remove_file(dir.path().join("weights.json")).unwrap();
     std::fs::remove_dir_all(dir.path().join("log")).unwrap();

@@ -92,6 +92,8 @@ impl Mode {
         if self == Self::Paper {
             sc.controller.v_sensor_min_mps = 0.0;
             sc.controller.gap_feedback = false;
+            // The paper's controller has no Holding.
+            sc.controller.hold_enabled = false;
         }
         sc
     }
@@ -401,8 +403,19 @@ fn fel_sequence(
     trials: &mut Vec<Trial>,
     progress: &mut impl FnMut(&str),
 ) -> Result<(Network, Network), ScenarioError> {
+    let net = step1_sequence(mode, o, trials, progress)?;
+    fel_after_step1(mode, net, trials, progress)
+}
+
+/// The paper's step 1 in a mode: weights uniform in [-1, 1] from the seed,
+/// eta 0.001, `step1_trials` trials; returns the weights after the last.
+fn step1_sequence(
+    mode: Mode,
+    o: &PaperOptions,
+    trials: &mut Vec<Trial>,
+    progress: &mut impl FnMut(&str),
+) -> Result<Network, ScenarioError> {
     let m = mode.name();
-    // 1. Step 1: weights uniform in [-1, 1], eta 0.001, 20 trials.
     let step1 = mode.apply(builtin("step1")?);
     let mut net = Network::random(o.seed);
     for k in 1..=o.step1_trials {
@@ -421,6 +434,30 @@ fn fel_sequence(
         trials.push(t);
         net = *c.network();
     }
+    Ok(net)
+}
+
+/// The weights felbrake ships (`daemon/weights/shipped.json`): felbrake's
+/// controller after the paper's step 1 (20 trials, seed 1). Deterministic:
+/// a test regenerates them and compares.
+pub fn shipped_weights() -> Result<Network, ScenarioError> {
+    step1_sequence(
+        Mode::Felbrake,
+        &PaperOptions::default(),
+        &mut Vec::new(),
+        &mut |_| {},
+    )
+}
+
+/// Step 2, generalisation and adaptation from the step-1 weights `net`;
+/// returns the step-1 and step-2 weights.
+fn fel_after_step1(
+    mode: Mode,
+    net: Network,
+    trials: &mut Vec<Trial>,
+    progress: &mut impl FnMut(&str),
+) -> Result<(Network, Network), ScenarioError> {
+    let m = mode.name();
     let w1 = net;
     // 2. Step 2: from the step-1 weights, eta 0.005, the first trial.
     let step2 = mode.apply(builtin("step2")?);
