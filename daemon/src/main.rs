@@ -8,6 +8,7 @@ use controller::{G_MPS2, Pattern};
 
 mod daemon_cmd;
 mod experiment_cmd;
+mod plot_cmd;
 mod replay_cmd;
 mod sim;
 
@@ -73,6 +74,10 @@ enum Command {
     /// CPU allows. Same scenario, same result. With --trials N the same
     /// scenario runs N times and the controller keeps what it learned.
     Sim(sim::SimArgs),
+    /// Draw a log's drive as SVG and PNG: V_v against V_d, I_ff, I_fb and
+    /// I_cmd, the gap, the state (the plots of the Foxglove layout
+    /// docs/foxglove/felbrake-layout.json, for those without Foxglove).
+    Plot(plot_cmd::PlotArgs),
     /// Print the minimum-jerk desired pattern (paper, eqns A5-A20) as CSV.
     ///
     /// Columns: time (s), desired velocity (km/h and m/s), desired
@@ -161,6 +166,7 @@ fn main() -> Result<()> {
         Command::Experiment(cmd) => experiment_cmd::run(&cmd),
         Command::CheckConfig { config, quiet } => daemon_cmd::check_config(&config, quiet),
         Command::Sim(args) => sim::run(&args),
+        Command::Plot(args) => plot_cmd::run(&args),
         Command::Pattern {
             v_kph,
             a_max_g,

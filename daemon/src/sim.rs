@@ -156,7 +156,9 @@ fn write_log(sc: &Scenario, start: &Network, dir: &Path) -> Result<()> {
     for f in r.log.iter().flat_map(|l| l.files.iter()) {
         println!(
             "MCAP log of the daemon's loop on this scenario: {}\n  \
-             look at it in Foxglove (File > Open local file), or replay it: felbrake replay {}",
+             look at it in Foxglove with the layout docs/foxglove/felbrake-layout.json, \
+             draw it with felbrake plot {} --out DIR, or replay it with felbrake replay {}",
+            f.display(),
             f.display(),
             f.display()
         );
