@@ -37,6 +37,7 @@
 //! # Ok::<(), can_defs::Error>(())
 //! ```
 #![deny(missing_docs)]
+#![forbid(unsafe_code)]
 
 mod bits;
 pub mod e2e;

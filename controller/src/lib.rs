@@ -43,6 +43,7 @@
 //! assert!((out.l_s_m - (40.0 - 0.1 * v)).abs() < 1e-9);
 //! ```
 #![deny(missing_docs)]
+#![forbid(unsafe_code)]
 
 pub mod backlash;
 pub mod brake_model;

@@ -75,12 +75,6 @@ pub fn set_fifo(priority: u8) -> Result<(), RtError> {
     })
 }
 
-/// The calling thread's scheduling policy is SCHED_FIFO.
-pub fn is_fifo() -> bool {
-    // SAFETY: sched_getscheduler(0) queries the calling thread.
-    unsafe { libc::sched_getscheduler(0) == libc::SCHED_FIFO }
-}
-
 /// Pins the calling thread to one CPU.
 pub fn pin_to_cpu(cpu: usize) -> Result<(), RtError> {
     // SAFETY: a zeroed cpu_set_t is a valid empty set; CPU_SET writes

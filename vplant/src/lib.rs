@@ -15,6 +15,7 @@
 //! The `vplant` binary runs the same [`ecu::VehicleEcu`] in real time on a
 //! SocketCAN interface.
 #![deny(missing_docs)]
+#![forbid(unsafe_code)]
 
 pub mod actuator;
 pub mod ecu;
