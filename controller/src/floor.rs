@@ -16,6 +16,11 @@
 //! slows by with the brake off (the brake model's offset, 0 on a
 //! downgrade), so the margin is on the brake's share only.
 //!
+//! The supervisor raises the command towards the floor's current at a
+//! bounded jerk (2.5 m/s^3) while the deceleration needed is within the
+//! brake's capacity share, the margin paying for the ramp, and at once
+//! beyond it.
+//!
 //! Recomputed every cycle, the floor is itself a stopping law: holding
 //! `a = a_req + m (a_req - c)` gives `d(v^2)/dr = (1 + m) v^2 / r - 2 m c`,
 //! whose solutions are `v^2 = 2 c r + A r^(1 + m)`: speed and distance reach

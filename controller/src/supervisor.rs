@@ -68,6 +68,10 @@ pub struct DriverInputs {
 /// releases at most 0.3 A below the feedforward for it.
 const V_SCALE_SLACK_MPS: f64 = 0.3;
 
+/// The most jerk the safety floor rises with when the brake is not near
+/// its capacity, m/s^3 (ISO 15622's limit, 2.5 m/s^3 averaged over 1 s).
+const FLOOR_JERK_MPS3: f64 = 2.5;
+
 /// Changes of the wanted current smaller than this leave the actuator's
 /// play where it is, A (the radar's and the wheels' noise through K_p).
 const BACKLASH_DEADBAND_A: f64 = 0.02;
@@ -768,7 +772,22 @@ impl Controller {
             out.flags.floor_active = f.active;
             out.flags.beyond_capacity = f.active && f.beyond_capacity;
             if f.active {
-                i = i.max(f.i_floor_a);
+                // The floor engages with a margin (floor_margin) over what
+                // stops at the point, so it can afford to rise at a bounded
+                // jerk, from the pressure there is now (the play's position
+                // as the rising branch's current), rather than in one step;
+                // at once only where the brake is near what it can give.
+                let h = self.cfg.brake.hysteresis_a;
+                let u_now = self.backlash.position_a() + h / 2.0;
+                let b = self.brake.decel_per_mpa() * self.cfg.brake.mpa_per_a;
+                let urgent = f.beyond_capacity
+                    || f.a_req_mps2 > self.cfg.a_capacity_share * out.gap.capacity_mps2;
+                let i_floor = if urgent || b <= 0.0 {
+                    f.i_floor_a
+                } else {
+                    f.i_floor_a.min(u_now.max(raw) + FLOOR_JERK_MPS3 * dt / b)
+                };
+                i = i.max(i_floor);
             }
             // The law and the floor speak of the rising branch; what is
             // sent takes up the actuator's play ([`crate::backlash`]).
@@ -1444,6 +1463,52 @@ mod tests {
             }
         }
         assert!(seen.0 && seen.1, "{seen:?}");
+    }
+
+    #[test]
+    fn the_floor_rises_at_a_bounded_jerk_unless_the_brake_is_near_its_capacity() {
+        // A weak law (K_p 0.05, no position term) behind a plan of A_max
+        // 1.5 m/s^2, the radar suddenly 20 m away (a_req 2.0): the floor
+        // engages and the command rises by FLOOR_JERK_MPS3 dt of
+        // deceleration a cycle.
+        let run = |dist: f64| {
+            let cfg = ControllerConfig {
+                a_max_mps2: 1.5,
+                kp_a_per_mps: 0.05,
+                kx_per_s: 0.0,
+                ..ControllerConfig::default()
+            };
+            let mut c = Controller::with_network(cfg, Network::zeros());
+            let lead = |x: f64| 43.0 - x;
+            let mut o = c.step(&inputs(V0, lead(0.0)), DT);
+            assert_eq!(o.state, CtrlState::Armed);
+            o = c.step(&inputs(V0, lead(V0 * DT)), DT);
+            assert_eq!(o.state, CtrlState::Braking);
+            let b = c.brake.decel_per_mpa() * c.cfg.brake.mpa_per_a;
+            let mut prev = o.i_cmd_a;
+            let mut steps = Vec::new();
+            // A closer radar jump is believed after radar_confirm_s.
+            for k in 0..8 {
+                o = c.step(&inputs(V0, dist - V0 * DT * f64::from(k)), DT);
+                if o.flags.floor_active {
+                    steps.push(o.i_cmd_a - prev);
+                }
+                prev = o.i_cmd_a;
+            }
+            assert!(steps.len() >= 4, "{steps:?}");
+            (steps, FLOOR_JERK_MPS3 * DT / b, c.cfg.slew_a_per_s * DT)
+        };
+        // Held at its speed, the car soon needs more than the brake's
+        // share: from then on the floor rises as fast as the slew allows.
+        let (steps, jerk_step, slew_step) = run(20.0);
+        assert!(
+            steps[..3].iter().all(|&d| d > 0.0 && d <= 1.01 * jerk_step),
+            "{steps:?}"
+        );
+        assert!(
+            steps[3..].iter().any(|&d| (d - slew_step).abs() < 1e-9),
+            "{steps:?}"
+        );
     }
 
     #[test]
