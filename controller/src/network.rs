@@ -221,6 +221,14 @@ impl Network {
         if !net.is_finite() {
             return Err(WeightsError::NonFinite);
         }
+        if let Some((index, &value)) = net
+            .params()
+            .iter()
+            .enumerate()
+            .find(|(_, w)| w.abs() > WEIGHT_LIMIT)
+        {
+            return Err(WeightsError::OutOfRange { index, value });
+        }
         Ok(net)
     }
 
@@ -237,6 +245,13 @@ impl Network {
         Self::from_file(&f)
     }
 }
+
+/// The largest magnitude of a weight a file may carry. Initial weights lie
+/// in [-1, 1] and learning moves them by small steps; far beyond this a
+/// sigmoid unit is saturated everywhere and the output is a constant, or
+/// (near 1e308) not finite, which would leave the controller on feedback
+/// alone without a word: such a file is refused, not loaded.
+pub const WEIGHT_LIMIT: f64 = 1e3;
 
 /// `format` field of a weights file.
 pub const WEIGHTS_FORMAT: &str = "felbrake-weights";
@@ -290,6 +305,14 @@ pub enum WeightsError {
     /// A weight is NaN or infinite.
     #[error("a weight is not finite")]
     NonFinite,
+    /// A weight beyond [`WEIGHT_LIMIT`].
+    #[error("weight {index} is {value:e}, beyond +-{WEIGHT_LIMIT:e}")]
+    OutOfRange {
+        /// Its index in [`Network::params`] order.
+        index: usize,
+        /// Its value.
+        value: f64,
+    },
 }
 
 #[cfg(test)]
@@ -398,5 +421,21 @@ mod tests {
             Network::from_json(&huge),
             Err(WeightsError::Parse(_))
         ));
+        // Finite but absurd (the output of +-1e308 weights is not finite):
+        // refused, naming the weight.
+        let mut f = net.to_file();
+        f.w1[2][1] = -1e308;
+        let e = Network::from_file(&f).unwrap_err();
+        assert_eq!(
+            e,
+            WeightsError::OutOfRange {
+                index: 5,
+                value: -1e308
+            }
+        );
+        assert!(e.to_string().contains("-1e308"), "{e}");
+        let mut f = net.to_file();
+        f.b2 = WEIGHT_LIMIT;
+        assert!(Network::from_file(&f).is_ok());
     }
 }

@@ -809,13 +809,13 @@ impl Controller {
         // there only drives F(V_d, 0) down until the next onset of the
         // pattern comes late.
         let i_fb = terms.i_fb_a;
-        let i_floor_a = if gap_mode {
+        let i_low_a = if gap_mode {
             self.cfg.brake.i_threshold_a
         } else {
             0.0
         };
         let pushes_into_saturation =
-            (raw < i_floor_a && i_fb < 0.0) || (raw > self.cfg.i_max_a && i_fb > 0.0);
+            (raw < i_low_a && i_fb < 0.0) || (raw > self.cfg.i_max_a && i_fb > 0.0);
         let not_the_laws = gap_mode
             && (net_share < 1.0
                 || out.gap.floor.active

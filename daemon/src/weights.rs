@@ -146,6 +146,17 @@ mod tests {
         }
         std::fs::write(&p, [0xFFu8, 0xFE, 0x00]).unwrap();
         assert!(matches!(load(&p, 3), Loaded::Replaced(..)));
+        // Well-formed but absurd (weights of 1e308): replaced, and said why.
+        let mut f = Network::random(9).to_file();
+        f.w2[0] = 1e308;
+        std::fs::write(&p, serde_json::to_string(&f).unwrap()).unwrap();
+        match load(&p, 3) {
+            Loaded::Replaced(m, why) => {
+                assert_eq!(m, shipped(3));
+                assert!(why.contains("beyond"), "{why}");
+            }
+            other => panic!("{other:?}"),
+        }
         // No temporary files left behind.
         let left: Vec<_> = std::fs::read_dir(p.parent().unwrap()).unwrap().collect();
         assert_eq!(left.len(), 1);
