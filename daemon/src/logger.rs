@@ -125,7 +125,15 @@ struct McapFile {
 
 impl McapFile {
     fn create(path: &Path, o: &LoggerOptions, part: u32) -> Result<Self, mcap::McapError> {
-        let file = File::create(path)?;
+        // A run's own parts never replace a file that is there (O_EXCL);
+        // a single named file (`replay --out`) is the user's to overwrite,
+        // and so is a device or fifo put at the name on purpose.
+        let special = std::fs::metadata(path).is_ok_and(|m| !m.is_file());
+        let file = if o.single_file || special {
+            File::create(path)?
+        } else {
+            File::create_new(path)?
+        };
         let handle = file.try_clone()?;
         let compression = match o.compression {
             Compression::Zstd => Some(mcap::Compression::Zstd),
@@ -287,6 +295,24 @@ impl State {
 
     fn open_next(&mut self) {
         self.part += 1;
+        if !self.o.single_file {
+            // The names have 1 s resolution: a second start within it
+            // (systemd's Restart= after a crash, two simulations) takes
+            // PREFIX-2, PREFIX-3, ... rather than the first run's log,
+            // the one most needed.
+            let base = self.o.prefix.clone();
+            let mut n = 1;
+            while std::fs::metadata(
+                self.o
+                    .dir
+                    .join(format!("{}-{:03}.mcap", self.o.prefix, self.part)),
+            )
+            .is_ok_and(|m| m.is_file())
+            {
+                n += 1;
+                self.o.prefix = format!("{base}-{n}");
+            }
+        }
         let path = if self.o.single_file {
             self.o.dir.join(format!("{}.mcap", self.o.prefix))
         } else {

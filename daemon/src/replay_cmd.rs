@@ -70,6 +70,15 @@ pub struct ConvertArgs {
     pub iface: String,
 }
 
+/// Both paths name the same existing file (through links too).
+fn same_file(a: &Path, b: &Path) -> bool {
+    use std::os::unix::fs::MetadataExt;
+    match (std::fs::metadata(a), std::fs::metadata(b)) {
+        (Ok(x), Ok(y)) => x.dev() == y.dev() && x.ino() == y.ino(),
+        _ => false,
+    }
+}
+
 fn is_mcap(p: &Path) -> bool {
     p.extension()
         .is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
@@ -123,6 +132,15 @@ fn read_logs(paths: &[PathBuf]) -> Result<Vec<LogFile>> {
 
 /// `felbrake replay`.
 pub fn run(a: &ReplayArgs) -> Result<()> {
+    if let Some(out) = &a.out
+        && let Some(log) = a.logs.iter().find(|l| same_file(l, out))
+    {
+        anyhow::bail!(
+            "--out {} is the log being replayed ({}): it would be overwritten; choose another file",
+            out.display(),
+            log.display()
+        );
+    }
     let files = read_logs(&a.logs)?;
     if let Some(iface) = &a.to_bus {
         return to_bus(&files, iface);

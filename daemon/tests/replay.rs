@@ -319,3 +319,26 @@ fn a_real_candump_log_converts_and_replays() {
     let replayed = LogFile::read_path(&out).unwrap();
     assert!(replayed.topic(topic::CYCLE).count() > 80);
 }
+
+#[test]
+fn replay_refuses_to_write_over_the_log_it_replays() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = record(dir.path(), 30);
+    let before = std::fs::read(&path).unwrap();
+    // Also through another name for the same file.
+    let link = dir.path().join("link.mcap");
+    std::os::unix::fs::symlink(&path, &link).unwrap();
+    for out in [&path, &link] {
+        let o = std::process::Command::new(env!("CARGO_BIN_EXE_felbrake"))
+            .arg("replay")
+            .arg(&path)
+            .arg("--out")
+            .arg(out)
+            .output()
+            .unwrap();
+        assert!(!o.status.success());
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains("is the log being replayed"), "{err}");
+    }
+    assert_eq!(std::fs::read(&path).unwrap(), before);
+}

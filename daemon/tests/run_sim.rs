@@ -288,3 +288,40 @@ fn a_truncated_log_reads_up_to_its_last_whole_chunk_and_garbage_is_refused() {
     ));
     assert!(LogFile::read(&bytes[..12]).is_err());
 }
+
+#[test]
+fn a_second_run_with_the_same_name_never_replaces_the_first_runs_log() {
+    // Two starts within the same second (systemd's Restart=, two sims)
+    // give the same prefix: the second takes PREFIX-2, the first is kept.
+    let dir = tempfile::tempdir().unwrap();
+    let (cfg, text) = config(dir.path(), "");
+    let a = run_sim(&cfg, &text, "step2", 30);
+    let first = a.log.as_ref().unwrap().files[0].clone();
+    let before = std::fs::read(&first).unwrap();
+    let b = run_sim(&cfg, &text, "step2", 20);
+    let second = b.log.as_ref().unwrap().files[0].clone();
+    assert_ne!(first, second);
+    assert!(
+        second.to_string_lossy().ends_with("run-2-001.mcap"),
+        "{}",
+        second.display()
+    );
+    assert_eq!(
+        std::fs::read(&first).unwrap(),
+        before,
+        "the first log changed"
+    );
+    let c = run_sim(&cfg, &text, "step2", 10);
+    assert!(
+        c.log.unwrap().files[0]
+            .to_string_lossy()
+            .ends_with("run-3-001.mcap")
+    );
+    assert_eq!(
+        only_file(&b)
+            .parsed::<CycleJson>(topic::CYCLE)
+            .unwrap()
+            .len(),
+        20
+    );
+}
