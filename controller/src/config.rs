@@ -308,8 +308,8 @@ impl ControllerConfig {
             kd_a_per_mps2,
         } = self.law
         {
-            c.non_negative("law.ki_a_per_m", ki_a_per_m);
-            c.non_negative("law.kd_a_per_mps2", kd_a_per_mps2);
+            c.within("law.ki_a_per_m", ki_a_per_m, 0.0, 100.0);
+            c.within("law.kd_a_per_mps2", kd_a_per_mps2, 0.0, 100.0);
         }
         c.positive("i_max_a", self.i_max_a);
         c.at_most(
@@ -319,6 +319,12 @@ impl ControllerConfig {
             "must be at most 5 A, the BRAKE_CMD range",
         );
         c.positive("a_max_mps2", self.a_max_mps2);
+        c.at_most(
+            "a_max_mps2",
+            self.a_max_mps2,
+            1.2 * G_MPS2,
+            "must be at most 1.2 G",
+        );
         c.positive("a_emergency_mps2", self.a_emergency_mps2);
         if self.a_emergency_mps2 < self.a_max_mps2 {
             c.push(
@@ -333,14 +339,16 @@ impl ControllerConfig {
             1.2 * G_MPS2,
             "must be at most 1.2 G",
         );
-        c.non_negative("stop_gap_m", self.stop_gap_m);
-        c.positive("plan_range_m", self.plan_range_m);
-        c.positive("plan_min_m", self.plan_min_m);
+        // Finite ranges for every length and speed: 1e308 is a number, and
+        // downstream it becomes NaN.
+        c.within("stop_gap_m", self.stop_gap_m, 0.0, 50.0);
+        c.within("plan_range_m", self.plan_range_m, 1.0, 1000.0);
+        c.within("plan_min_m", self.plan_min_m, 0.1, 100.0);
         if self.plan_min_m >= self.plan_range_m {
             c.push("plan_min_m", self.plan_min_m, "must be below plan_range_m");
         }
-        c.non_negative("lead_stopped_mps", self.lead_stopped_mps);
-        c.non_negative("v_engage_min_mps", self.v_engage_min_mps);
+        c.within("lead_stopped_mps", self.lead_stopped_mps, 0.0, 3.0);
+        c.within("v_engage_min_mps", self.v_engage_min_mps, 0.0, 30.0);
         // Holding is entered on evidence gathered over this window: shorter
         // than two cycles is no evidence, longer than 5 s never holds.
         c.within("stop_confirm_s", self.stop_confirm_s, 0.2, 5.0);
@@ -389,10 +397,15 @@ impl ControllerConfig {
             100.0,
             "must be at most 100",
         );
-        c.non_negative("v_sensor_min_mps", self.v_sensor_min_mps);
-        c.positive("network.v_norm_mps", self.network.v_norm_mps);
-        c.positive("network.g_norm_mps2", self.network.g_norm_mps2);
-        c.positive("network.output_scale_a", self.network.output_scale_a);
+        c.within("v_sensor_min_mps", self.v_sensor_min_mps, 0.0, 5.0);
+        c.within("network.v_norm_mps", self.network.v_norm_mps, 1.0, 100.0);
+        c.within("network.g_norm_mps2", self.network.g_norm_mps2, 0.5, 20.0);
+        c.within(
+            "network.output_scale_a",
+            self.network.output_scale_a,
+            0.1,
+            20.0,
+        );
         if c.errors.is_empty() {
             Ok(())
         } else {
@@ -411,6 +424,41 @@ mod tests {
         c.validate("").unwrap();
         assert!((c.kp_a_per_mps - 1.0).abs() < 1e-12);
         assert!((c.a_max_mps2 - 1.96).abs() < 1e-12);
+    }
+
+    #[test]
+    fn no_float_key_takes_1e308() {
+        // Every length, speed, gain and scale has a finite range: 1e308 is
+        // refused for each, naming the key and the range.
+        type Set = fn(&mut ControllerConfig, f64);
+        let keys: [(&str, Set); 13] = [
+            ("kp_a_per_mps", |c, v| c.kp_a_per_mps = v),
+            ("stop_gap_m", |c, v| c.stop_gap_m = v),
+            ("plan_range_m", |c, v| c.plan_range_m = v),
+            ("plan_min_m", |c, v| c.plan_min_m = v),
+            ("lead_stopped_mps", |c, v| c.lead_stopped_mps = v),
+            ("v_engage_min_mps", |c, v| c.v_engage_min_mps = v),
+            ("v_stopped_mps", |c, v| c.v_stopped_mps = v),
+            ("v_sensor_min_mps", |c, v| c.v_sensor_min_mps = v),
+            ("network.v_norm_mps", |c, v| c.network.v_norm_mps = v),
+            ("network.g_norm_mps2", |c, v| c.network.g_norm_mps2 = v),
+            ("network.output_scale_a", |c, v| {
+                c.network.output_scale_a = v
+            }),
+            ("a_max_mps2", |c, v| c.a_max_mps2 = v),
+            ("i_max_a", |c, v| c.i_max_a = v),
+        ];
+        for (key, set) in keys {
+            let mut c = ControllerConfig::default();
+            set(&mut c, 1e308);
+            let errs = c.validate("").unwrap_err();
+            assert!(
+                errs.iter()
+                    .any(|e| e.key == key && e.to_string().contains("must")),
+                "{key}: {errs:?}"
+            );
+        }
+        assert!(ControllerConfig::default().validate("").is_ok());
     }
 
     #[test]

@@ -293,11 +293,12 @@ impl Config {
             ));
         }
         let g = &self.log;
-        if g.max_file_mib == 0 {
+        // A part of more than 1 TiB is no part at all (2^63 - 1 was taken).
+        if !(1..=1_048_576).contains(&g.max_file_mib) {
             errors.push(err(
                 "log.max_file_mib",
                 g.max_file_mib,
-                "must be at least 1",
+                "must be within 1..1048576 (1 MiB to 1 TiB)",
             ));
         }
         if !(10..=600_000).contains(&g.flush_interval_ms) {
@@ -362,6 +363,23 @@ mod tests {
         assert_eq!(cfg, again);
         assert!((cfg.control_loop.period_ms - 100.0).abs() < 1e-12);
         assert_eq!(cfg.control_loop.priority, 80);
+    }
+
+    #[test]
+    fn a_log_part_has_a_finite_size_and_lengths_a_finite_range() {
+        for (text, key) in [
+            (
+                "[log]\nmax_file_mib = 9223372036854775807\n",
+                "log.max_file_mib",
+            ),
+            (
+                "[controller]\nplan_range_m = 1e308\n",
+                "controller.plan_range_m",
+            ),
+        ] {
+            let e = Config::from_toml(text, Path::new("t.toml")).unwrap_err();
+            assert!(e.to_string().contains(key), "{e}");
+        }
     }
 
     #[test]
