@@ -44,6 +44,12 @@ impl Backlash {
         self.q_a
     }
 
+    /// The rising branch's current that gives the pressure the play holds
+    /// now, A.
+    pub fn rising_current_a(&self) -> f64 {
+        self.q_a + self.h_a / 2.0
+    }
+
     /// Follows the current actually sent.
     pub fn observe(&mut self, i_sent_a: f64) {
         if !i_sent_a.is_finite() {
@@ -110,6 +116,7 @@ mod tests {
                 "u {u}: play {q_plant}"
             );
             assert_eq!(b.position_a(), q_plant);
+            assert!((b.rising_current_a() - u).abs() < 1e-12);
         }
     }
 

@@ -777,8 +777,7 @@ impl Controller {
                 // jerk, from the pressure there is now (the play's position
                 // as the rising branch's current), rather than in one step;
                 // at once only where the brake is near what it can give.
-                let h = self.cfg.brake.hysteresis_a;
-                let u_now = self.backlash.position_a() + h / 2.0;
+                let u_now = self.backlash.rising_current_a();
                 let b = self.brake.decel_per_mpa() * self.cfg.brake.mpa_per_a;
                 let urgent = f.beyond_capacity
                     || f.a_req_mps2 > self.cfg.a_capacity_share * out.gap.capacity_mps2;
