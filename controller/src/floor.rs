@@ -49,6 +49,9 @@ pub struct FloorOut {
     pub active: bool,
     /// Even `i_max` gives less than needed by the model.
     pub beyond_capacity: bool,
+    /// `a_req` exceeds the capacity share (`a_capacity_share` of what
+    /// `i_max` gives): the floor is to be reached at once, not ramped.
+    pub near_capacity: bool,
 }
 
 /// One cycle's situation as the floor sees it.
@@ -135,6 +138,7 @@ pub fn floor(cfg: &ControllerConfig, model: &BrakeModel, inp: &FloorInput) -> Fl
     f.active = true;
     f.i_floor_a = model.current_for(a_want).min(cfg.i_max_a);
     f.beyond_capacity = capacity < a_want;
+    f.near_capacity = f.a_req_mps2 > cfg.a_capacity_share * capacity;
     f
 }
 
@@ -169,7 +173,7 @@ mod tests {
         // 40 % of the distance left: a_req = 1.25 A_max, engaged, at
         // (1 + m) a_req.
         let f = floor(&cfg, &m, &at(v, 0.4 * r, 0.0, a_plan));
-        assert!(f.active && !f.beyond_capacity);
+        assert!(f.active && !f.beyond_capacity && !f.near_capacity);
         let c = m.decel_off_mps2();
         let want = 1.25 * a_plan + cfg.floor_margin * (1.25 * a_plan - c);
         assert!((m.decel_mps2(f.i_floor_a) - want).abs() < 1e-9);
@@ -177,7 +181,7 @@ mod tests {
         assert!(!floor(&cfg, &m, &at(v, 0.4 * r, 2.0, a_plan)).active);
         // Beyond what the brake can give: i_max, and said so.
         let f = floor(&cfg, &m, &at(v, 2.0, 0.0, a_plan));
-        assert!(f.active && f.beyond_capacity && f.i_floor_a == cfg.i_max_a);
+        assert!(f.active && f.beyond_capacity && f.near_capacity && f.i_floor_a == cfg.i_max_a);
         // At rest, nothing to do.
         assert!(!floor(&cfg, &m, &at(0.0, -1.0, 0.0, a_plan)).active);
     }

@@ -779,9 +779,7 @@ impl Controller {
                 // at once only where the brake is near what it can give.
                 let u_now = self.backlash.rising_current_a();
                 let b = self.brake.decel_per_mpa() * self.cfg.brake.mpa_per_a;
-                let urgent = f.beyond_capacity
-                    || f.a_req_mps2 > self.cfg.a_capacity_share * out.gap.capacity_mps2;
-                let i_floor = if urgent || b <= 0.0 {
+                let i_floor = if f.beyond_capacity || f.near_capacity || b <= 0.0 {
                     f.i_floor_a
                 } else {
                     f.i_floor_a.min(u_now.max(raw) + FLOOR_JERK_MPS3 * dt / b)
