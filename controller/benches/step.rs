@@ -14,6 +14,7 @@ fn inputs(v: f64, dist_m: f64) -> Inputs {
             valid: true,
             dist_m,
             v_rel_mps: -v,
+            wheel_mps: None,
         }),
         driver: Some(DriverInputs {
             armed: true,

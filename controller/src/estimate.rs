@@ -6,7 +6,15 @@
 //! controller runs open loop. The radar measures the gap `d` and the
 //! closing speed `v_rel = v_lead - v`; while the wheels read, the lead's own
 //! speed is `v + v_rel`, tracked by an alpha-beta filter that also gives its
-//! deceleration. Below the cut-off the own speed is `v_lead - v_rel` (for a
+//! deceleration. `v` there is the wheel speed of the radar reading's own
+//! time, paired by the caller when the frame arrives
+//! ([`LeadInput::wheel_mps`]): the radar reports every 50 ms and the wheels
+//! every 10, so a reading is up to 50 ms older than the newest wheel speed,
+//! and pairing it with that speed makes the lead seem to brake by the own
+//! jerk times the skew (0.4 m/s^2 for a pressure rising 5 MPa in 0.5 s at
+//! 40 ms). That error moves the lead's stop point closer the harder the car
+//! brakes: a positive feedback through the estimate, which behind braking
+//! leads swung the pressure between 0.1 and 5 MPa. Below the cut-off the own speed is `v_lead - v_rel` (for a
 //! stopped lead, `-v_rel`), so the loop stays closed down to rest.
 //!
 //! The lead's stop point, seen from our bumper, is `d + v_lead^2 / 2 a_lead`
@@ -194,7 +202,8 @@ impl Estimator {
         });
         match (v_wheel, lead) {
             (Some(v), Some(l)) => {
-                let raw = (v + l.v_rel_mps).max(0.0);
+                let v_at = v_wheel_now(l.wheel_mps.filter(|w| w.is_finite()), cut).unwrap_or(v);
+                let raw = (v_at + l.v_rel_mps).max(0.0);
                 match predicted {
                     Some(p) if dt > 0.0 => {
                         let r = raw - p;
@@ -348,6 +357,7 @@ mod tests {
             valid: true,
             dist_m: d,
             v_rel_mps: v_rel,
+            wheel_mps: None,
         })
     }
 
@@ -401,6 +411,39 @@ mod tests {
             e = est.update(&cfg, Some(15.0), lead(30.0, 0.0), false, DT);
         }
         assert!(e.lead_stop_m.is_infinite() && !e.lead_stopped);
+    }
+
+    #[test]
+    fn the_lead_is_judged_by_the_wheel_speed_of_the_radar_time() {
+        // A lead at a steady 10 m/s; we brake harder and harder (jerk
+        // 4 m/s^3, as when the pressure rises), and every radar reading is
+        // 40 ms older than the wheel speeds of the cycle.
+        let cfg = ControllerConfig::default();
+        let run = |paired: bool| {
+            let mut est = Estimator::new();
+            let mut worst: f64 = 0.0;
+            for k in 0..12 {
+                let t = k as f64 * DT;
+                let v = |t: f64| 15.0 - 2.0 * t * t;
+                let t_radar = t - 0.04;
+                let reading = LeadInput {
+                    valid: true,
+                    dist_m: 30.0,
+                    v_rel_mps: 10.0 - v(t_radar),
+                    wheel_mps: paired.then_some(v(t_radar)),
+                };
+                let e = est.update(&cfg, Some(v(t)), Some(reading), false, DT);
+                if k >= 6 {
+                    worst = worst.max(e.a_lead_mps2.abs());
+                }
+            }
+            worst
+        };
+        // Unpaired, the lead seems to brake at jerk times skew (0.16 m/s^2
+        // here, and with it the stop point it is planned to): the own
+        // braking feeds back on itself.
+        assert!(run(false) > 0.1, "{}", run(false));
+        assert!(run(true) < 0.01, "{}", run(true));
     }
 
     #[test]

@@ -123,6 +123,14 @@ impl<M: Message> Track<M> {
     }
 
     /// The newest valid message if it is within its timeout at `now_ns`,
+    /// without marking the track stale.
+    fn peek(&self, now_ns: u64) -> Option<M> {
+        self.newest
+            .filter(|(_, t)| now_ns.saturating_sub(*t) <= self.timeout_ns)
+            .map(|(m, _)| m)
+    }
+
+    /// The newest valid message if it is within its timeout at `now_ns`,
     /// with its age. A track that went stale forgets its counter, so that
     /// the sender's first frame after the gap is accepted.
     fn fresh(&mut self, now_ns: u64) -> (Option<M>, u64) {
@@ -167,6 +175,7 @@ pub struct ControlNode {
     lead: Track<LeadObject>,
     pressure: Track<BrakePressure>,
     driver: Track<DriverInput>,
+    lead_wheel_mps: Option<f64>,
     ignored: u64,
     tx_cmd: Sender<BrakeCmd>,
     tx_status: Sender<BrakeCtrlStatus>,
@@ -187,6 +196,7 @@ impl ControlNode {
             lead: Track::new(cfg.timeout_lead_object_ms, d),
             pressure: Track::new(cfg.timeout_brake_pressure_ms, d),
             driver: Track::new(cfg.timeout_driver_input_ms, d),
+            lead_wheel_mps: None,
             ignored: 0,
             tx_cmd: Sender::new(),
             tx_status: Sender::new(),
@@ -231,7 +241,16 @@ impl ControlNode {
         let data = f.payload();
         match f.id {
             WheelSpeeds::ID => self.wheel.on_frame(data, f.t_ns),
-            LeadObject::ID => self.lead.on_frame(data, f.t_ns),
+            LeadObject::ID => {
+                let v = self.lead.on_frame(data, f.t_ns);
+                if v == Verdict::Accepted {
+                    self.lead_wheel_mps = self
+                        .wheel
+                        .peek(f.t_ns)
+                        .map(|w| w.all_kph().iter().map(|v| kph_to_mps(*v)).sum::<f64>() / 4.0);
+                }
+                v
+            }
             BrakePressure::ID => self.pressure.on_frame(data, f.t_ns),
             DriverInput::ID => self.driver.on_frame(data, f.t_ns),
             _ => {
@@ -264,6 +283,7 @@ impl ControlNode {
                 valid: l.valid(),
                 dist_m: l.distance_m(),
                 v_rel_mps: l.rel_speed_mps(),
+                wheel_mps: self.lead_wheel_mps,
             }),
             driver: driver.map(|d| DriverInputs {
                 armed: d.arm_switch(),
@@ -374,6 +394,40 @@ mod tests {
         // The next cycle's frames carry the next counter.
         let out2 = n.cycle(105 * MS, 0.1, None);
         assert_eq!(BrakeCmd::try_from(out2.cmd.payload()).unwrap().counter(), 1);
+    }
+
+    #[test]
+    fn the_radar_reading_carries_the_wheel_speed_of_its_own_time() {
+        let mut n = node();
+        // The radar frame at 10 ms, then the car slows: 20 ms later the
+        // wheels read 2 km/h less.
+        for f in frames(0, 0, 30.0, 100.0) {
+            n.on_frame(&f);
+        }
+        let w = |kph, c| Frame::of(&stamp(WheelSpeeds::new(kph, kph, kph, kph).unwrap(), c), 0);
+        let mut f = w(29.0, 1);
+        f.t_ns = 5 * MS;
+        n.on_frame(&f);
+        let l = stamp(LeadObject::new(true, 99.0, -29.0 / 3.6).unwrap(), 1);
+        assert_eq!(n.on_frame(&Frame::of(&l, 10 * MS)), Verdict::Accepted);
+        let mut f = w(27.0, 2);
+        f.t_ns = 30 * MS;
+        n.on_frame(&f);
+        let out = n.cycle(35 * MS, 0.1, None);
+        let lead = out.inputs.lead.unwrap();
+        assert!(
+            (lead.wheel_mps.unwrap() - 29.0 / 3.6).abs() < 1e-9,
+            "{lead:?}"
+        );
+        assert!((out.inputs.wheel_speeds_mps.unwrap()[0] - 27.0 / 3.6).abs() < 1e-9);
+        // A rejected radar frame does not move the pairing.
+        let bad = Frame::of(
+            &stamp(LeadObject::new(true, 98.0, -7.0).unwrap(), 7),
+            40 * MS,
+        );
+        assert!(matches!(n.on_frame(&bad), Verdict::Rejected(_)));
+        let out = n.cycle(45 * MS, 0.01, None);
+        assert!((out.inputs.lead.unwrap().wheel_mps.unwrap() - 29.0 / 3.6).abs() < 1e-9);
     }
 
     #[test]

@@ -50,6 +50,9 @@ pub struct LeadInput {
     pub dist_m: f64,
     /// Its speed minus ours, m/s.
     pub v_rel_mps: f64,
+    /// The mean wheel speed current when this reading was received, m/s
+    /// (`None`: this cycle's wheel speeds are taken instead).
+    pub wheel_mps: Option<f64>,
 }
 
 /// The driver's controls.
@@ -359,7 +362,10 @@ impl Controller {
             ok
         });
         let lead = inp.lead.filter(|l| {
-            let ok = !l.valid || (l.dist_m.is_finite() && l.v_rel_mps.is_finite());
+            let ok = !l.valid
+                || (l.dist_m.is_finite()
+                    && l.v_rel_mps.is_finite()
+                    && l.wheel_mps.is_none_or(|w| w.is_finite() && w >= 0.0));
             flags.input_rejected |= !ok;
             ok
         });
@@ -864,6 +870,7 @@ mod tests {
                 valid: true,
                 dist_m: dist,
                 v_rel_mps: -v,
+                wheel_mps: None,
             }),
             driver: Some(DriverInputs {
                 armed: true,
@@ -897,6 +904,7 @@ mod tests {
             valid: true,
             dist_m: 40.0,
             v_rel_mps: -1.0,
+            wheel_mps: None,
         });
         assert_eq!(c.step(&i, DT).state, CtrlState::Armed);
         // In range but not tracked: keep waiting.
@@ -904,6 +912,7 @@ mod tests {
             valid: false,
             dist_m: 40.0,
             v_rel_mps: -V0,
+            wheel_mps: None,
         });
         assert_eq!(c.step(&i, DT).state, CtrlState::Armed);
         let o = c.step(&inputs(V0, 43.0), DT);
@@ -1288,6 +1297,7 @@ mod tests {
                 valid: true,
                 dist_m: lead_x - x,
                 v_rel_mps: -v,
+                wheel_mps: None,
             });
             let o = c.step(
                 &Inputs {
@@ -1584,7 +1594,7 @@ mod tests {
             for (w, l, d, dt) in steps {
                 let inp = Inputs {
                     wheel_speeds_mps: w,
-                    lead: l.map(|(valid, dist_m, v_rel_mps)| LeadInput { valid, dist_m, v_rel_mps }),
+                    lead: l.map(|(valid, dist_m, v_rel_mps)| LeadInput { valid, dist_m, v_rel_mps, wheel_mps: None }),
                     driver: d.map(|(armed, brake_pedal, accel_pedal_pct)| DriverInputs { armed, brake_pedal, accel_pedal_pct }),
                     brake_pressure_pa: None,
                     io_fault: None,

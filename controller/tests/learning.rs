@@ -34,6 +34,7 @@ fn trial(c: &mut Controller) -> Trial {
                 valid: true,
                 dist_m: 43.0 - pos,
                 v_rel_mps: -v,
+                wheel_mps: None,
             }),
             driver: Some(DriverInputs {
                 armed: true,

@@ -47,6 +47,7 @@ fn inputs(v: f64, dist: f64) -> Inputs {
             valid: true,
             dist_m: dist,
             v_rel_mps: -v,
+            wheel_mps: None,
         }),
         driver: Some(DriverInputs {
             armed: true,

@@ -262,6 +262,9 @@ pub struct CycleJson {
     pub lead_dist_m: Option<f64>,
     /// Lead speed minus own speed, m/s.
     pub lead_v_rel_mps: Option<f64>,
+    /// Mean wheel speed when the radar frame arrived, m/s: what the lead's
+    /// speed is computed from; null when no fresh wheel speed then.
+    pub lead_wheel_mps: Option<f64>,
     /// Measured brake pressure, Pa.
     pub brake_pressure_pa: Option<f64>,
     /// Arm switch.
@@ -357,6 +360,7 @@ impl CycleJson {
             lead_valid: i.lead.map(|l| l.valid),
             lead_dist_m: i.lead.map(|l| l.dist_m),
             lead_v_rel_mps: i.lead.map(|l| l.v_rel_mps),
+            lead_wheel_mps: i.lead.and_then(|l| l.wheel_mps),
             brake_pressure_pa: i.brake_pressure_pa,
             driver_armed: i.driver.map(|d| d.armed),
             driver_brake_pedal: i.driver.map(|d| d.brake_pedal),

@@ -345,6 +345,7 @@ pub fn bad_inputs(w1: Network) -> Vec<InputRow> {
             valid: true,
             dist_m: dist,
             v_rel_mps: -v,
+            wheel_mps: None,
         }),
         driver: Some(DriverInputs {
             armed: true,
@@ -360,6 +361,7 @@ pub fn bad_inputs(w1: Network) -> Vec<InputRow> {
                 valid: true,
                 dist_m,
                 v_rel_mps,
+                wheel_mps: None,
             });
         })
     };
