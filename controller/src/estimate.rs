@@ -118,9 +118,10 @@ impl Default for Estimate {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Estimator {
     last: Estimate,
-    /// Lead speed and deceleration of the alpha-beta filter.
-    v_lead: Option<f64>,
-    a_lead: f64,
+    /// The lead's speed and deceleration, for where it stops.
+    lead: LeadTrack,
+    /// The same, filtered slowly, for whether it brakes at all.
+    lead_slow: LeadTrack,
     /// A closer radar distance waiting to be confirmed: the distance and
     /// for how long it has persisted.
     pending: Option<(f64, f64)>,
@@ -134,12 +135,82 @@ impl Default for Estimator {
     }
 }
 
-/// Alpha-beta gains of the lead-speed filter at 100 ms: alpha 0.5 lets the
-/// speed follow within two or three cycles, beta 0.15 settles the
-/// deceleration of a lead that starts braking in about 0.5 s while keeping
-/// the radar's 0.02 m/s noise to about 0.05 m/s^2 on it.
-const ALPHA: f64 = 0.5;
-const BETA: f64 = 0.15;
+/// Alpha-beta gains of the lead-speed filter at 100 ms that tells where
+/// the lead stops: the steady-state Kalman gains (Kalata's) for the
+/// tracking index `lambda = j dt^2 / sigma = 2`, with `j` = 10 m/s^3 the
+/// jerk of a lead braking hard (8 m/s^2 within a second) and `sigma` =
+/// 0.05 m/s the noise of `v + v_rel` designed for (a radar's range-rate
+/// noise is 0.03 to 0.1 m/s; vplant's is 0.02). With
+/// `r = (4 + lambda - sqrt(8 lambda + lambda^2)) / 4`: `alpha = 1 - r^2`,
+/// `beta = 2 (2 - alpha) - 4 r`. Its deceleration settles within about
+/// three cycles of a lead's onset, with
+/// `sigma sqrt(2 beta^2 / (alpha (4 - 2 alpha - beta))) / dt` of noise:
+/// 0.47 m/s^2 at the design's `sigma`, 0.2 at vplant's. Gains for less
+/// noise (0.5 and 0.15) took about 0.6 s to see how hard a lead brakes:
+/// its stop point arrived late and too far, and the car had to brake the
+/// harder for it once it was known.
+const ALPHA: f64 = 0.8541;
+const BETA: f64 = 0.7639;
+/// Gains of the slow filter, which only tells whether the lead brakes
+/// (`lead_decel_min_mps2`, 0.5 m/s^2, about ten of its 0.047 m/s^2 of
+/// noise at the design's `sigma`): a lead at constant speed must never
+/// look as if it brakes, while the 10 % of a real onset it needs to cross
+/// the threshold comes within a cycle or two.
+const ALPHA_SLOW: f64 = 0.5;
+const BETA_SLOW: f64 = 0.15;
+/// One alpha-beta filter of the lead's speed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct LeadTrack {
+    /// Speed, m/s (`None`: no lead tracked).
+    v: Option<f64>,
+    /// Deceleration, m/s^2 (positive slowing).
+    a: f64,
+}
+
+impl LeadTrack {
+    const NONE: Self = Self { v: None, a: 0.0 };
+
+    /// One cycle with the measured speed `raw` (`None`: predicted on).
+    /// Measured, the prediction is the filter's own, speeding up included:
+    /// without that, a deceleration estimate below zero would have nothing
+    /// to pull it back and would wander off with the noise, and a lead
+    /// followed for long would then take seconds to be seen braking.
+    /// Predicted on without a measurement, the lead never speeds up, and
+    /// one seen stopped stays stopped while `hold_stopped` (the wheels below
+    /// their cut-off): otherwise our own rolling back there would show as
+    /// the lead moving off.
+    fn update(
+        &mut self,
+        raw: Option<f64>,
+        hold_stopped: bool,
+        stopped_mps: f64,
+        (alpha, beta): (f64, f64),
+        dt: f64,
+    ) {
+        match (raw, self.v) {
+            (Some(m), Some(v)) if dt > 0.0 => {
+                let p = (v - self.a * dt).max(0.0);
+                let r = m - p;
+                self.v = Some((p + alpha * r).max(0.0));
+                self.a -= beta * r / dt;
+            }
+            (Some(m), _) => self.v = Some(m),
+            (None, v) => {
+                self.v = v.map(|v| {
+                    if v <= stopped_mps && hold_stopped {
+                        0.0
+                    } else {
+                        (v - self.a.max(0.0) * dt).max(0.0)
+                    }
+                });
+            }
+        }
+        if self.v == Some(0.0) {
+            self.a = self.a.max(0.0);
+        }
+    }
+}
+
 /// Weight of a radar distance against the dead-reckoned gap.
 const GAP_GAIN: f64 = 0.4;
 
@@ -148,8 +219,8 @@ impl Estimator {
     pub fn new() -> Self {
         Self {
             last: Estimate::NONE,
-            v_lead: None,
-            a_lead: 0.0,
+            lead: LeadTrack::NONE,
+            lead_slow: LeadTrack::NONE,
             pending: None,
             lead_braking_s: 0.0,
         }
@@ -163,8 +234,8 @@ impl Estimator {
     /// Forgets the gap (a new object, or the stop is over); keeps the
     /// speed.
     pub fn forget_lead(&mut self) {
-        self.v_lead = None;
-        self.a_lead = 0.0;
+        self.lead = LeadTrack::NONE;
+        self.lead_slow = LeadTrack::NONE;
         self.pending = None;
         self.lead_braking_s = 0.0;
         self.last.gap_m = f64::NAN;
@@ -190,41 +261,30 @@ impl Estimator {
         // 1. The lead's speed, from the wheels and the closing speed, while
         //    the wheels read; predicted on otherwise.
         let v_wheel = v_wheel_now(wheel_mps, cut);
-        // Predicted on without a measurement, the lead never speeds up, and
-        // one seen stopped stays stopped: otherwise our own rolling back
-        // below the cut-off would show as the lead moving off.
-        let predicted = self.v_lead.map(|v| {
-            if v <= cfg.lead_stopped_mps && v_wheel.is_none() {
-                0.0
-            } else {
-                (v - self.a_lead.max(0.0) * dt).max(0.0)
-            }
-        });
-        match (v_wheel, lead) {
+        let raw = match (v_wheel, lead) {
             (Some(v), Some(l)) => {
                 let v_at = v_wheel_now(l.wheel_mps.filter(|w| w.is_finite()), cut).unwrap_or(v);
-                let raw = (v_at + l.v_rel_mps).max(0.0);
-                match predicted {
-                    Some(p) if dt > 0.0 => {
-                        let r = raw - p;
-                        self.v_lead = Some((p + ALPHA * r).max(0.0));
-                        self.a_lead -= BETA * r / dt;
-                    }
-                    _ => self.v_lead = Some(raw),
-                }
+                Some((v_at + l.v_rel_mps).max(0.0))
             }
-            _ => self.v_lead = predicted,
-        }
-        if self.v_lead == Some(0.0) {
-            self.a_lead = self.a_lead.max(0.0);
-        }
-        e.v_lead_mps = self.v_lead.unwrap_or(f64::NAN);
-        e.a_lead_mps2 = self.a_lead;
-        e.lead_stopped = self.v_lead.is_some_and(|v| v <= cfg.lead_stopped_mps);
+            _ => None,
+        };
+        let hold_stopped = v_wheel.is_none();
+        self.lead
+            .update(raw, hold_stopped, cfg.lead_stopped_mps, (ALPHA, BETA), dt);
+        self.lead_slow.update(
+            raw,
+            hold_stopped,
+            cfg.lead_stopped_mps,
+            (ALPHA_SLOW, BETA_SLOW),
+            dt,
+        );
+        e.v_lead_mps = self.lead.v.unwrap_or(f64::NAN);
+        e.a_lead_mps2 = self.lead.a;
+        e.lead_stopped = self.lead.v.is_some_and(|v| v <= cfg.lead_stopped_mps);
 
         // 2. The own speed. The wheels read its magnitude: a car rolling
         //    backwards from a stopped lead is told by the gap opening.
-        (e.v_mps, e.v_source) = match (wheel_mps, v_wheel, lead, self.v_lead) {
+        (e.v_mps, e.v_source) = match (wheel_mps, v_wheel, lead, self.lead.v) {
             (_, Some(v), Some(l), Some(vl))
                 if vl <= cfg.lead_stopped_mps && l.v_rel_mps > 0.5 * v =>
             {
@@ -309,17 +369,18 @@ impl Estimator {
         e.closing_mps = match (e.gap_source, lead) {
             (GapSource::Radar, Some(l)) => -l.v_rel_mps,
             (GapSource::None, _) => f64::NAN,
-            _ => match (e.v_mps.is_finite(), self.v_lead) {
+            _ => match (e.v_mps.is_finite(), self.lead.v) {
                 (true, Some(vl)) => e.v_mps - vl,
                 (true, None) => e.v_mps,
                 _ => closing_prev,
             },
         };
 
-        // 4. Where the lead comes to rest: predicted once it has been seen
-        //    braking for `lead_confirm_s`, while the filter's deceleration
-        //    settles.
-        if self.a_lead >= cfg.lead_decel_min_mps2 {
+        // 4. Where the lead comes to rest: predicted once the slow filter
+        //    has seen it braking for `lead_confirm_s`, from the fast
+        //    filter's deceleration (never below the threshold, so that its
+        //    noise cannot put the stop point out of reach).
+        if self.lead_slow.a >= cfg.lead_decel_min_mps2 {
             self.lead_braking_s += dt;
         } else {
             self.lead_braking_s = 0.0;
@@ -328,10 +389,11 @@ impl Estimator {
             f64::INFINITY
         } else if e.lead_stopped {
             e.gap_m
-        } else if self.a_lead >= cfg.lead_decel_min_mps2
+        } else if self.lead_slow.a >= cfg.lead_decel_min_mps2
             && self.lead_braking_s + 1e-9 >= cfg.lead_confirm_s
         {
-            e.gap_m + e.v_lead_mps * e.v_lead_mps / (2.0 * self.a_lead)
+            let a = self.lead.a.max(cfg.lead_decel_min_mps2);
+            e.gap_m + e.v_lead_mps * e.v_lead_mps / (2.0 * a)
         } else {
             f64::INFINITY
         };
@@ -384,6 +446,67 @@ mod tests {
             (SpeedSource::Odometry, GapSource::Odometry)
         );
         assert!(e.v_mps <= cfg.v_sensor_min_mps && e.gap_m < 19.5);
+    }
+
+    #[test]
+    fn the_lead_filter_gains_are_kalatas_for_the_design_index() {
+        let lambda: f64 = 10.0 * DT * DT / 0.05;
+        let r = (4.0 + lambda - (8.0 * lambda + lambda * lambda).sqrt()) / 4.0;
+        let alpha = 1.0 - r * r;
+        let beta = 2.0 * (2.0 - alpha) - 4.0 * r;
+        assert!((ALPHA - alpha).abs() < 1e-4 && (BETA - beta).abs() < 1e-4);
+        // Stable: 0 < alpha < 2, 0 < beta < 4 - 2 alpha.
+        const { assert!(ALPHA > 0.0 && ALPHA < 2.0 && BETA > 0.0 && BETA < 4.0 - 2.0 * ALPHA) };
+    }
+
+    #[test]
+    fn a_lead_at_constant_speed_never_seems_to_stop() {
+        // Ten minutes behind a lead at 15 m/s, `v + v_rel` with the
+        // design's 0.05 m/s of noise: the fast filter's deceleration
+        // crosses the threshold now and then, the slow one never, and no
+        // stop point is ever predicted.
+        let cfg = ControllerConfig::default();
+        let mut est = Estimator::new();
+        let mut seed: u64 = 0x2545_f491_4f6c_dd1d;
+        let mut uniform = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let (mut fast_crossings, mut stops) = (0, 0);
+        for _ in 0..6000 {
+            let noise = 0.05 * ((0..12).map(|_| uniform()).sum::<f64>() - 6.0);
+            let e = est.update(&cfg, Some(15.0), lead(30.0, noise), false, DT);
+            fast_crossings += usize::from(e.a_lead_mps2 >= cfg.lead_decel_min_mps2);
+            stops += usize::from(e.lead_stop_m.is_finite());
+        }
+        assert!(
+            fast_crossings > 0,
+            "the test's noise is too weak to show anything"
+        );
+        assert_eq!(stops, 0);
+        // Then it brakes at 3 m/s^2: seen within three cycles, however long
+        // it was followed (a deceleration estimate left to wander below
+        // zero would take seconds).
+        let mut v_lead = 15.0;
+        let mut seen = None;
+        for k in 0..20 {
+            v_lead -= 3.0 * DT;
+            let noise = 0.05 * ((0..12).map(|_| uniform()).sum::<f64>() - 6.0);
+            let e = est.update(
+                &cfg,
+                Some(15.0),
+                lead(30.0, v_lead - 15.0 + noise),
+                false,
+                DT,
+            );
+            if e.lead_stop_m.is_finite() {
+                seen = Some(k);
+                break;
+            }
+        }
+        assert!(seen.is_some_and(|k| k < 3), "{seen:?}");
     }
 
     #[test]

@@ -15,7 +15,9 @@
 //! Beyond the paper, each a small module with its own tests, the loop is
 //! closed on the radar down to rest: [`estimate`] (speed below the wheels'
 //! cut-off, the gap, where a braking lead will stop), [`plan`] (the pattern
-//! re-anchored to the measured distance), [`brake_model`] (the brake's
+//! re-anchored to the measured distance, re-planned when the stop point
+//! moves), [`segment`] (the minimum-jerk stop from a moving state),
+//! [`brake_model`] (the brake's
 //! inverse, learned online), [`floor`] (a safety floor independent of the
 //! network), [`stop`] (the terminal phase and Holding on evidence),
 //! [`backlash`] (the inverse of the actuator's hysteresis), [`law`] and
@@ -56,6 +58,7 @@ pub mod network;
 pub mod node;
 pub mod pattern;
 pub mod plan;
+pub mod segment;
 pub mod stop;
 mod supervisor;
 
@@ -64,4 +67,5 @@ pub use config::{ConfigError, ControlLaw, ControllerConfig, G_MPS2, NetworkConfi
 pub use network::{Network, WeightsError, WeightsFile};
 pub use node::{ControlNode, CycleOutput, Freshness, NodeConfig, RxCounters, Verdict};
 pub use pattern::{Pattern, PatternError, PatternPoint};
+pub use plan::Shape;
 pub use supervisor::{Controller, DriverInputs, Flags, GapTerms, Inputs, LeadInput, Outputs};

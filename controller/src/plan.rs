@@ -1,7 +1,8 @@
 //! Planning the stop and holding the car to the plan: the minimum-jerk
-//! pattern (A5-A20) towards the measured stop point, re-planned while it
-//! is still in its constant-speed period, and the position error that ties
-//! the pattern to the radar afterwards.
+//! pattern (A5-A20) towards the measured stop point, re-planned when that
+//! point moves (from the paper's pattern in its constant-speed period, as a
+//! minimum-jerk stop from the moving state after it, [`crate::segment`]),
+//! and the position error that ties the pattern to the radar.
 //!
 //! Why this way. The paper plans once and then tracks `V_d(t)` on the wheel
 //! speed alone, so any error in distance is never seen again and below the
@@ -18,6 +19,15 @@
 //!   stop point's move is told from the car's own error by odometry: `s`,
 //!   the distance travelled by the speed estimate, plus `r` is where the
 //!   stop point is; `s_start + L_s` is where the plan put it.
+//! - Once braking, a moved stop point (a lead still braking: the radar
+//!   refines where it will stop) is re-planned from the desired speed and
+//!   deceleration, over the measured distance, as the minimum-jerk stop
+//!   from that state ([`Plan::replanned_braking`]), continuous in `V_d` and
+//!   `G_d`: a new paper pattern would start at `G_d = 0`. Without it the
+//!   moved point is left to re-anchoring, the position term and the floor,
+//!   whose corrections are the jerk the pattern was meant to avoid.
+//!   Behind a standing lead the stop point moves only by odometry's errors
+//!   and is not re-planned for.
 //! - Throughout, the pattern is re-anchored to the measured distance: its
 //!   clock `tau` is the pattern time whose remaining distance
 //!   `r_d(tau) = L_s - s_d(tau)` equals the measured `r` to the stop point,
@@ -47,13 +57,77 @@
 //! floor ([`crate::floor`]) brakes harder than the plan.
 
 use crate::config::ControllerConfig;
-use crate::pattern::{Pattern, PatternError};
+use crate::pattern::{Pattern, PatternError, PatternPoint};
+use crate::segment::Segment;
+
+/// The shape of the stop being followed.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Shape {
+    /// The paper's pattern (A5-A20), from constant speed.
+    MinJerk(Pattern),
+    /// The minimum-jerk stop from a moving state ([`crate::segment`]).
+    FromState(Segment),
+}
+
+impl Shape {
+    /// Speed, deceleration and distance at `t_s` into the stop.
+    pub fn at(&self, t_s: f64) -> PatternPoint {
+        match self {
+            Shape::MinJerk(p) => p.at(t_s),
+            Shape::FromState(s) => s.at(t_s),
+        }
+    }
+    /// Speed at the start, m/s.
+    pub fn v_in_mps(&self) -> f64 {
+        match self {
+            Shape::MinJerk(p) => p.v_in_mps(),
+            Shape::FromState(s) => s.v0_mps(),
+        }
+    }
+    /// The largest deceleration on the way, m/s^2 (the paper's `A_max`).
+    pub fn a_max_mps2(&self) -> f64 {
+        match self {
+            Shape::MinJerk(p) => p.a_max_mps2(),
+            Shape::FromState(s) => s.peak_decel_mps2(),
+        }
+    }
+    /// Travel distance to the stop point, m.
+    pub fn l_s_m(&self) -> f64 {
+        match self {
+            Shape::MinJerk(p) => p.l_s_m(),
+            Shape::FromState(s) => s.l_m(),
+        }
+    }
+    /// The constant-speed period at the start, s (none from a moving
+    /// state).
+    pub fn t0_s(&self) -> f64 {
+        match self {
+            Shape::MinJerk(p) => p.t0_s(),
+            Shape::FromState(_) => 0.0,
+        }
+    }
+    /// The largest jerk on the way, m/s^3 (the paper's pattern:
+    /// `1.5 A_max / T1`, at the middle of each ramp).
+    pub fn peak_jerk_mps3(&self) -> f64 {
+        match self {
+            Shape::MinJerk(p) => 1.5 * p.a_max_mps2() / p.t1_s(),
+            Shape::FromState(s) => s.peak_jerk_mps3(),
+        }
+    }
+    /// Time to rest, s.
+    pub fn duration_s(&self) -> f64 {
+        match self {
+            Shape::MinJerk(p) => p.duration_s(),
+            Shape::FromState(s) => s.duration_s(),
+        }
+    }
+}
 
 /// The stop being followed.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Plan {
     /// The pattern.
-    pub pattern: Pattern,
+    pub pattern: Shape,
     /// Time into it, s.
     pub t_s: f64,
     /// The pattern was planned past the stop point because the comfort
@@ -63,6 +137,9 @@ pub struct Plan {
     pub raised: bool,
     /// Distance travelled (by odometry) when this pattern started, m.
     pub s_start_m: f64,
+    /// Planned while the lead was still moving: its stop point was an
+    /// estimate.
+    pub lead_moving: bool,
 }
 
 /// Why no stop can be planned.
@@ -74,6 +151,23 @@ pub enum PlanError {
     /// The pattern cannot be built (non-finite or non-positive input).
     #[error(transparent)]
     Pattern(#[from] PatternError),
+    /// No stop from the car's state stays within the deceleration limit.
+    #[error("no smooth stop from the current state within {0} m/s^2")]
+    NoSmoothStop(f64),
+}
+
+/// The deceleration a plan may use of the brake's capacity, once the stop
+/// point `r_m` is far enough to plan to at all.
+fn capacity_share(cfg: &ControllerConfig, r_m: f64, capacity_mps2: f64) -> Result<f64, PlanError> {
+    // NaN counts as too close.
+    if r_m.partial_cmp(&cfg.plan_min_m).is_none_or(|o| o.is_lt()) {
+        return Err(PlanError::TooClose(r_m));
+    }
+    Ok(if capacity_mps2.is_finite() {
+        cfg.a_capacity_share * capacity_mps2
+    } else {
+        f64::INFINITY
+    })
 }
 
 impl Plan {
@@ -85,22 +179,15 @@ impl Plan {
         r_m: f64,
         capacity_mps2: f64,
     ) -> Result<Self, PlanError> {
-        // NaN counts as too close.
-        if r_m.partial_cmp(&cfg.plan_min_m).is_none_or(|o| o.is_lt()) {
-            return Err(PlanError::TooClose(r_m));
-        }
-        let cap = if capacity_mps2.is_finite() {
-            cfg.a_capacity_share * capacity_mps2
-        } else {
-            f64::INFINITY
-        };
+        let cap = capacity_share(cfg, r_m, capacity_mps2)?;
         let a_cfg = cfg.a_max_mps2.min(cap);
         let plan = |pattern, short| Plan {
-            pattern,
+            pattern: Shape::MinJerk(pattern),
             t_s: 0.0,
             short,
             raised: false,
             s_start_m: 0.0,
+            lead_moving: false,
         };
         match Pattern::new(v_mps, a_cfg, r_m) {
             Ok(p) => Ok(plan(p, false)),
@@ -137,6 +224,38 @@ impl Plan {
         Ok(plan)
     }
 
+    /// The stop from the car's state, once it is braking
+    /// ([`crate::segment`]): from speed `v_mps` and deceleration
+    /// `decel_mps2` to rest `r_m` ahead, if its peak deceleration is within
+    /// the emergency limit and the capacity share.
+    pub fn from_state(
+        cfg: &ControllerConfig,
+        v_mps: f64,
+        decel_mps2: f64,
+        r_m: f64,
+        capacity_mps2: f64,
+    ) -> Result<Self, PlanError> {
+        let cap = capacity_share(cfg, r_m, capacity_mps2)?;
+        let a_limit = cfg.a_emergency_mps2.min(cap).max(cfg.a_max_mps2.min(cap));
+        let seg = Segment::new(v_mps, decel_mps2, r_m)
+            .filter(|s| s.peak_decel_mps2() <= a_limit)
+            .ok_or(PlanError::NoSmoothStop(a_limit))?;
+        Ok(Plan {
+            pattern: Shape::FromState(seg),
+            t_s: 0.0,
+            short: false,
+            raised: seg.peak_decel_mps2() > cfg.a_max_mps2,
+            s_start_m: 0.0,
+            lead_moving: false,
+        })
+    }
+
+    /// The plan, marked as made for a lead still moving (`moving`).
+    pub fn for_lead_moving(mut self, moving: bool) -> Self {
+        self.lead_moving = moving;
+        self
+    }
+
     /// Starts the plan at odometry distance `s_m`.
     pub fn starting_at(mut self, s_m: f64) -> Self {
         self.s_start_m = s_m;
@@ -161,7 +280,31 @@ impl Plan {
         let s_d = self.pattern.at(self.t_s).s_m;
         let r = self.remaining_m() + moved_m;
         Ok(Plan::new(cfg, self.pattern.v_in_mps(), r, capacity_mps2)?
-            .starting_at(self.s_start_m + s_d))
+            .starting_at(self.s_start_m + s_d)
+            .for_lead_moving(self.lead_moving))
+    }
+
+    /// The plan re-planned once braking, for a stop point now `r_m` away:
+    /// the stop over that distance from the desired speed and deceleration
+    /// one cycle of `dt` on (scaled by `k`, the pattern's speed scale), so
+    /// that `V_d` and `G_d` are continuous. Over the measured distance, not
+    /// the pattern's own remaining one: until the move exceeded the
+    /// tolerance, re-anchoring ran the clock ahead to absorb it.
+    pub fn replanned_braking(
+        &self,
+        cfg: &ControllerConfig,
+        r_m: f64,
+        k: f64,
+        capacity_mps2: f64,
+        dt: f64,
+    ) -> Result<Self, PlanError> {
+        let d = self
+            .pattern
+            .at((self.t_s + dt).min(self.pattern.duration_s()));
+        Ok(
+            Plan::from_state(cfg, k * d.v_mps, k * k * d.a_mps2, r_m, capacity_mps2)?
+                .for_lead_moving(self.lead_moving),
+        )
     }
 
     /// The pattern's remaining distance at pattern time `t_s`, m.
@@ -253,6 +396,40 @@ mod tests {
             Plan::new(&cfg, V0, 0.1, f64::INFINITY),
             Err(PlanError::TooClose(_))
         ));
+    }
+
+    #[test]
+    fn from_a_moving_state_within_the_limits_only() {
+        let cfg = ControllerConfig::default();
+        // 10 m/s, braking at 1 m/s^2, 40 m to go: a segment that starts
+        // there and peaks within the comfort limit.
+        let p = Plan::from_state(&cfg, 10.0, 1.0, 40.0, f64::INFINITY).unwrap();
+        let start = p.pattern.at(0.0);
+        assert!((start.v_mps - 10.0).abs() < 1e-9 && (start.a_mps2 - 1.0).abs() < 1e-9);
+        assert!(!p.coasting() && !p.short && !p.raised);
+        assert!((p.remaining_m() - 40.0).abs() < 1e-9);
+        // 12 m to go needs more than the emergency limit allows beyond the
+        // brake's capacity share: refused, the floor's to handle.
+        assert!(matches!(
+            Plan::from_state(&cfg, 10.0, 1.0, 12.0, 4.0),
+            Err(PlanError::NoSmoothStop(_))
+        ));
+        assert!(matches!(
+            Plan::from_state(&cfg, 10.0, 1.0, 0.1, f64::INFINITY),
+            Err(PlanError::TooClose(_))
+        ));
+        // Re-planned one cycle on: continuous in V_d and G_d, over the
+        // measured distance.
+        let mut p = Plan::new(&cfg, V0, 40.0, f64::INFINITY).unwrap();
+        p.t_s = p.pattern.t0_s() + 2.0;
+        let next = p.pattern.at(p.t_s + 0.1);
+        let q = p
+            .replanned_braking(&cfg, 20.0, 1.0, f64::INFINITY, 0.1)
+            .unwrap();
+        let start = q.pattern.at(0.0);
+        assert!((start.v_mps - next.v_mps).abs() < 1e-9);
+        assert!((start.a_mps2 - next.a_mps2).abs() < 1e-9);
+        assert!((q.remaining_m() - 20.0).abs() < 1e-9);
     }
 
     #[test]

@@ -37,8 +37,8 @@ use crate::floor::{FloorInput, FloorOut, floor};
 use crate::guard::guard;
 use crate::law::{self, PidState};
 use crate::network::Network;
-use crate::pattern::{Pattern, PatternPoint};
-use crate::plan::Plan;
+use crate::pattern::PatternPoint;
+use crate::plan::{Plan, Shape};
 use crate::stop::Terminal;
 
 /// The lead object as the radar reports it.
@@ -283,7 +283,7 @@ impl Controller {
         self.updates
     }
     /// The pattern being followed, if braking.
-    pub fn pattern(&self) -> Option<&Pattern> {
+    pub fn pattern(&self) -> Option<&Shape> {
         self.plan.as_ref().map(|p| &p.pattern)
     }
     /// The brake model as learned so far.
@@ -322,7 +322,8 @@ impl Controller {
     }
 
     fn start_braking(&mut self, plan: Plan) {
-        self.plan = Some(plan.starting_at(self.s_trav_m));
+        let moving = !self.est.last().lead_stopped;
+        self.plan = Some(plan.starting_at(self.s_trav_m).for_lead_moving(moving));
         self.stopped_s = 0.0;
         self.pid = PidState::default();
         self.terminal = Terminal::new();
@@ -645,6 +646,52 @@ impl Controller {
                 && let Ok(new) = plan.replanned(&self.cfg, moved, out.gap.capacity_mps2)
             {
                 self.plan = Some(new);
+            }
+        }
+        // Once braking, a stop point that moved (a lead still braking, its
+        // stop point refined) is re-planned as in T0, from the desired
+        // state: the minimum-jerk stop from the speed and deceleration the
+        // pattern asks for now ([`crate::segment`]), continuous with it, so
+        // that the moved point is not pulled towards by the position term
+        // and the floor. (From the car's measured deceleration instead,
+        // each re-plan would start from the brake's lag and put the peak
+        // off again: the stop procrastinates until the floor takes it.) A
+        // plan that could not stop short of the point, which the floor
+        // carries, is re-planned from the car's own state as soon as a
+        // stop from there is within the limits (the brake model has found
+        // the brake stronger than first assumed, or the floor has slowed
+        // the car): its deceleration the brake model's for the measured
+        // pressure, smooth where the wheels' differences are not. A stop
+        // point measured on a standing lead moves only by odometry's
+        // errors, which re-anchoring absorbs: after a plan made once the
+        // lead stood, no more.
+        if gap_mode
+            && let Some(plan) = self.plan
+            && !plan.coasting()
+            && r.is_finite()
+            && est.v_mps.is_finite()
+        {
+            let moved = plan.stop_point_moved_m(self.s_trav_m, r);
+            let estimated = plan.lead_moving || !est.lead_stopped;
+            let cap = out.gap.capacity_mps2;
+            let new = if plan.short {
+                let decel = match self.p_prev_mpa {
+                    Some(p) => self.brake.decel_per_mpa() * p + self.brake.decel_off_mps2(),
+                    None => self.brake.decel_mps2(self.i_prev_a),
+                };
+                Plan::from_state(&self.cfg, est.v_mps, decel, r, cap)
+                    .map(|p| p.starting_at(self.s_trav_m))
+                    .ok()
+            } else if estimated && moved.abs() > self.cfg.replan_tol_m {
+                plan.replanned_braking(&self.cfg, r, self.v_scale, cap, dt)
+                    .map(|p| p.starting_at(self.s_trav_m))
+                    .ok()
+            } else {
+                None
+            };
+            if let Some(new) = new {
+                self.plan = Some(new.for_lead_moving(!est.lead_stopped));
+                self.v_scale = 1.0;
             }
         }
         if gap_mode && let Some(plan) = self.plan.as_mut() {
@@ -1445,6 +1492,59 @@ mod tests {
             x += v * DT;
         }
         assert!(last.is_some_and(|scale| scale < 1.0));
+    }
+
+    #[test]
+    fn a_stop_point_that_moves_once_braking_is_re_planned_continuously() {
+        // A lead 30 m ahead at our 12 m/s brakes at 1.5 m/s^2, then from
+        // 3 s at 2.0: its stop point comes closer while we are braking.
+        // The car follows the pattern exactly.
+        let mut c = Controller::with_network(ControllerConfig::default(), Network::zeros());
+        let (mut x, mut v) = (0.0, 12.0);
+        let (mut x_lead, mut v_lead) = (30.0, 12.0);
+        let mut prev: Option<Outputs> = None;
+        let (mut replans, mut worst_pos_error) = (0, 0.0f64);
+        for k in 0..150 {
+            let t = k as f64 * DT;
+            let mut i = inputs(v, x_lead - x);
+            i.lead = Some(LeadInput {
+                valid: true,
+                dist_m: x_lead - x,
+                v_rel_mps: v_lead - v,
+                wheel_mps: None,
+            });
+            let o = c.step(&i, DT);
+            if o.state == CtrlState::Braking {
+                if let Some(p) = prev.filter(|p| p.state == CtrlState::Braking) {
+                    if o.t_pattern_s < p.t_pattern_s && p.t_pattern_s > 0.0 {
+                        replans += 1;
+                    }
+                    // Continuous through every re-plan.
+                    assert!(
+                        (o.a_des_mps2 - p.a_des_mps2).abs() < 0.35,
+                        "{t}: {p:?} -> {o:?}"
+                    );
+                    assert!((o.v_des_mps - p.v_des_mps).abs() < 0.5, "{t}");
+                }
+                if t > 2.0 && v > 1.0 {
+                    worst_pos_error = worst_pos_error.max(o.gap.pos_error_m.abs());
+                }
+                v = o.v_des_mps;
+            }
+            x += v * DT;
+            let a_lead = if t < 3.0 { 1.5 } else { 2.0 };
+            v_lead = f64::max(v_lead - a_lead * DT, 0.0);
+            x_lead += v_lead * DT;
+            prev = Some(o);
+        }
+        assert!(replans > 0, "never re-planned");
+        // The moved point is planned to, not chased by the position term.
+        assert!(worst_pos_error < 0.5, "{worst_pos_error}");
+        assert!(
+            (x_lead - x - c.cfg.stop_gap_m).abs() < 0.5,
+            "{}",
+            x_lead - x
+        );
     }
 
     #[test]
