@@ -312,14 +312,14 @@ mod tests {
     #[test]
     fn counter_wraps_after_14() {
         let mut tx = Sender::<BrakeCmd>::starting_at(13);
-        let msg = BrakeCmd::new(false, 0.0).unwrap();
+        let msg = BrakeCmd::new(false, 0.0, 0).unwrap();
         let c: Vec<u8> = (0..4).map(|_| tx.protect(msg).counter()).collect();
         assert_eq!(c, vec![13, 14, 0, 1]);
     }
 
     #[test]
     fn receiver_classifies_counters() {
-        let msg = BrakeCmd::new(true, 1.0).unwrap();
+        let msg = BrakeCmd::new(true, 1.0, 0).unwrap();
         let mut rx = Receiver::<BrakeCmd>::new(2);
         let f = |c| stamp(msg, c).into_bytes();
         assert_eq!(rx.receive(&f(14)).unwrap().lost, 0);
@@ -352,7 +352,7 @@ mod tests {
     #[test]
     fn receiver_tells_apart_length_and_checksum() {
         let mut rx = Receiver::<BrakeCmd>::new(2);
-        let mut b = stamp(BrakeCmd::new(true, 1.0).unwrap(), 3).into_bytes();
+        let mut b = stamp(BrakeCmd::new(true, 1.0, 0).unwrap(), 3).into_bytes();
         assert_eq!(rx.receive(&b[..7]).unwrap_err().kind(), RxKind::WrongLength);
         b[4] ^= 0x01;
         assert_eq!(rx.receive(&b).unwrap_err().kind(), RxKind::BadChecksum);

@@ -16,7 +16,7 @@
 //! ```
 //! use can_defs::{BrakeCmd, Message, e2e::Sender};
 //! let mut tx = Sender::<BrakeCmd>::new();
-//! let cmd = BrakeCmd::new(true, 0.75)?;
+//! let cmd = BrakeCmd::new(true, 0.75, 100)?;
 //! let bytes: [u8; 8] = tx.protect(cmd).into_bytes();
 //! assert_eq!(BrakeCmd::ID, 0x220);
 //! # Ok::<(), can_defs::Error>(())
@@ -30,7 +30,7 @@
 //! use can_defs::{BrakeCmd, Message, e2e::{Receiver, Sender}};
 //! let mut tx = Sender::<BrakeCmd>::new();
 //! let mut rx = Receiver::<BrakeCmd>::new(2);
-//! let frame = tx.protect(BrakeCmd::new(true, 0.5)?).into_bytes();
+//! let frame = tx.protect(BrakeCmd::new(true, 0.5, 0)?).into_bytes();
 //! let got = rx.receive(&frame).expect("fresh frame");
 //! assert!((got.message.solenoid_current_a() - 0.5).abs() < 1e-9);
 //! assert!(rx.receive(&frame).is_err()); // the same counter again

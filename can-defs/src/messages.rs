@@ -195,6 +195,9 @@ message! {
     request: bool = flag("BRAKE_REQUEST", 12);
     /// Solenoid current, A (0.1 mA resolution).
     solenoid_current_a: f64 = sig("SOLENOID_CURRENT", 16, 16, false, 0.0001, 0.0, 5.0, "A");
+    /// Time over which the actuator ramps to the new current in a straight
+    /// line from the one it applies, ms (0: at once).
+    ramp_ms: u8 = sig("RAMP_TIME", 32, 8, false, 1.0, 0.0, 250.0, "ms");
 }
 
 message! {
@@ -338,16 +341,16 @@ mod tests {
 
     #[test]
     fn constructors_reject_out_of_range_and_non_finite() {
-        assert!(BrakeCmd::new(true, 5.0).is_ok());
+        assert!(BrakeCmd::new(true, 5.0, 0).is_ok());
         assert!(matches!(
-            BrakeCmd::new(true, 5.01),
+            BrakeCmd::new(true, 5.01, 0),
             Err(Error::ValueOutOfRange {
                 signal: "SOLENOID_CURRENT",
                 ..
             })
         ));
-        assert!(BrakeCmd::new(true, -0.001).is_err());
-        assert!(BrakeCmd::new(true, f64::NAN).is_err());
+        assert!(BrakeCmd::new(true, -0.001, 0).is_err());
+        assert!(BrakeCmd::new(true, f64::NAN, 0).is_err());
         assert!(LeadObject::new(true, 10.0, f64::INFINITY).is_err());
         assert!(BrakeCtrlStatus::new(5, 0, false, 0.0, 0.0, 0.0).is_err());
     }

@@ -50,7 +50,7 @@ proptest! {
         prop_assert_eq!((d.arm_switch(), d.brake_pedal()), (arm, brake));
         prop_assert!(close(d.accel_pedal_pct(), acc, 0.4));
 
-        let b = Sender::new().protect(BrakeCmd::new(req, i).unwrap()).into_bytes();
+        let b = Sender::new().protect(BrakeCmd::new(req, i, 0).unwrap()).into_bytes();
         let d = BrakeCmd::try_from(&b[..]).unwrap();
         prop_assert_eq!(d.request(), req);
         prop_assert!(close(d.solenoid_current_a(), i, 0.0001));
@@ -82,7 +82,7 @@ proptest! {
     /// A single flipped bit anywhere in a protected frame is always caught.
     #[test]
     fn single_bit_flips_are_detected(i in 0.0f64..=5.0, c in 0u8..15, bit in 0usize..64) {
-        let mut b = Sender::starting_at(c).protect(BrakeCmd::new(true, i).unwrap()).into_bytes();
+        let mut b = Sender::starting_at(c).protect(BrakeCmd::new(true, i, 0).unwrap()).into_bytes();
         b[bit / 8] ^= 1 << (bit % 8);
         prop_assert!(BrakeCmd::try_from(&b[..]).is_err());
     }

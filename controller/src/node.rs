@@ -314,7 +314,7 @@ fn brake_cmd(o: &Outputs) -> BrakeCmd {
     } else {
         0.0
     };
-    BrakeCmd::new(o.request, i).unwrap_or_else(|_| release())
+    BrakeCmd::new(o.request, i, o.ramp_ms).unwrap_or_else(|_| release())
 }
 
 fn release() -> BrakeCmd {

@@ -160,6 +160,12 @@ pub struct Outputs {
     pub request: bool,
     /// Solenoid current command `I_s` after the guard, A.
     pub i_cmd_a: f64,
+    /// Over how long the actuator is to ramp to `i_cmd_a`, ms: the cycle's
+    /// period while following the pattern, so that the current has no
+    /// 100 ms staircase; 0 (at once) when the safety floor or the terminal
+    /// phase raised the command, while Holding, in Fault and with the
+    /// paper's controller, whose actuator took steps.
+    pub ramp_ms: u8,
     /// Feedforward term, A: `F(V_d, G_d; W)`; with the gap feedback, the
     /// brake model's inverse of `G_d` plus `F` (faded out below two
     /// cut-offs).
@@ -402,6 +408,7 @@ impl Controller {
             },
             request: false,
             i_cmd_a: 0.0,
+            ramp_ms: 0,
             i_ff_a: 0.0,
             i_fb_a: 0.0,
             v_meas_mps: v_meas.unwrap_or(f64::NAN),
@@ -459,6 +466,19 @@ impl Controller {
                 );
                 self.i_prev_a = out.i_cmd_a;
                 self.backlash.observe(out.i_cmd_a);
+                // A straight line to the new current over the period
+                // delays it by half a period on average (0.05 s, 3 to 10
+                // degrees of phase at the velocity loop's 1.6 to 3.8
+                // rad/s), and takes away the steps, whose edges are 40 to
+                // 55 % of the peak jerk: worth it where the law follows
+                // the pattern, not where the command must rise now.
+                let smooth = self.cfg.gap_feedback
+                    && self.state == CtrlState::Braking
+                    && !out.flags.floor_active
+                    && !out.flags.terminal_hold;
+                if smooth {
+                    out.ramp_ms = (dt * 1000.0).round().clamp(0.0, 250.0) as u8;
+                }
             }
         }
         // With the gap feedback, no learning from a cycle whose command the
@@ -1548,6 +1568,25 @@ mod tests {
     }
 
     #[test]
+    fn the_law_s_command_is_ramped_over_the_period_and_nothing_else_is() {
+        // Following the pattern: over the cycle's period.
+        let mut c = Controller::new(ControllerConfig::default());
+        let o = braking(&mut c);
+        assert_eq!((o.request, o.ramp_ms), (true, 100));
+        let o = c.step(&inputs(V0, 43.0 - V0 * DT), 0.05);
+        assert_eq!(o.ramp_ms, 50);
+        // Fault, with the fallback braking: at once.
+        let mut i = inputs(V0, 40.0);
+        i.wheel_speeds_mps = None;
+        let o = c.step(&i, DT);
+        assert_eq!((o.state, o.request, o.ramp_ms), (CtrlState::Fault, true, 0));
+        // The paper's controller sends steps, as the paper's actuator had.
+        let mut c = Controller::new(cfg());
+        let o = braking(&mut c);
+        assert_eq!((o.request, o.ramp_ms), (true, 0));
+    }
+
+    #[test]
     fn with_the_gap_feedback_no_learning_from_a_guarded_command() {
         // 1.5 m/s too fast asks for a step the slew limit cuts: the error
         // answers a command that was not the law's, so no learning step;
@@ -1599,6 +1638,8 @@ mod tests {
                 o = c.step(&inputs(V0, dist - V0 * DT * f64::from(k)), DT);
                 if o.flags.floor_active {
                     steps.push(o.i_cmd_a - prev);
+                    // The floor's command is applied at once.
+                    assert_eq!(o.ramp_ms, 0);
                 }
                 prev = o.i_cmd_a;
             }

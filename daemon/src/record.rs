@@ -310,6 +310,8 @@ pub struct CycleJson {
     pub i_fb_a: f64,
     /// Solenoid current command after the guard, A.
     pub i_cmd_a: f64,
+    /// Over how long the actuator ramps to it (BRAKE_CMD's RAMP_TIME), ms.
+    pub cmd_ramp_ms: u8,
     /// Braking requested.
     pub brake_request: bool,
     /// Supervisor state.
@@ -383,6 +385,7 @@ impl CycleJson {
             i_ff_a: o.i_ff_a,
             i_fb_a: o.i_fb_a,
             i_cmd_a: o.i_cmd_a,
+            cmd_ramp_ms: o.ramp_ms,
             brake_request: o.request,
             state: o.state,
             fault: o.fault,

@@ -1,6 +1,8 @@
 //! The vehicle's side of the bus: the plant integrated at a fixed step, its
 //! sensors sent at their DBC periods with counters and checksums, and the
-//! brake unit that applies each valid BRAKE_CMD.
+//! brake unit that applies each valid BRAKE_CMD, in a straight line over
+//! its `RAMP_TIME` from the current it applies when the frame arrives (at
+//! once for 0).
 //!
 //! Like a real brake unit, a command with a bad checksum or a stale counter
 //! is ignored and counted, and when commands stop arriving the last one is
@@ -125,6 +127,11 @@ pub struct VehicleEcu {
     driver: Tx<DriverInput>,
     rx_cmd: Receiver<BrakeCmd>,
     cmd: Option<(BrakeCmd, u64)>,
+    /// The current applied when the newest command arrived, where its ramp
+    /// starts, A.
+    ramp_from_a: f64,
+    /// The current applied in the last step, A.
+    i_applied_a: f64,
     cmd_expired: bool,
     timeouts: u64,
     lead_x_m: f64,
@@ -151,6 +158,8 @@ impl VehicleEcu {
             driver: Tx::new(7_000_000),
             rx_cmd: Receiver::new(sc.ecu.max_delta_counter),
             cmd: None,
+            ramp_from_a: 0.0,
+            i_applied_a: 0.0,
             cmd_expired: false,
             timeouts: 0,
             lead_x_m: sc.lead.distance_m,
@@ -197,17 +206,28 @@ impl VehicleEcu {
             return;
         }
         if let Ok(acc) = self.rx_cmd.receive(f.payload()) {
+            self.ramp_from_a = self.i_applied_a;
             self.cmd = Some((acc.message, f.t_ns));
             self.cmd_expired = false;
         }
     }
 
-    /// The current the brake unit applies now.
+    /// The current the brake unit applies now: the newest command's,
+    /// reached in a straight line over its `RAMP_TIME` from the current
+    /// applied when it arrived (at once for 0), none without a request.
     fn applied_current_a(&mut self) -> f64 {
         let hold_ns = (self.sc.ecu.cmd_hold_ms * 1e6) as u64;
         match self.cmd {
             Some((c, t)) if self.t_ns.saturating_sub(t) <= hold_ns && c.request() => {
-                c.solenoid_current_a()
+                let ramp_ns = u64::from(c.ramp_ms()) * 1_000_000;
+                let since_ns = self.t_ns.saturating_sub(t);
+                let target = c.solenoid_current_a();
+                if since_ns >= ramp_ns {
+                    target
+                } else {
+                    let u = since_ns as f64 / ramp_ns as f64;
+                    self.ramp_from_a + u * (target - self.ramp_from_a)
+                }
             }
             Some((_, t)) if self.t_ns.saturating_sub(t) <= hold_ns => 0.0,
             Some(_) => {
@@ -255,6 +275,7 @@ impl VehicleEcu {
             .fold(1.0, f64::min);
         self.actuator.set_efficiency(efficiency);
         let i = self.applied_current_a();
+        self.i_applied_a = i;
         let p = self.actuator.step(i, dt);
         self.forces = self.vehicle.step(p, dt);
         // The lead vehicle, braking to a stop if it was moving.
@@ -357,14 +378,14 @@ mod tests {
     fn brake_unit_applies_valid_commands_ignores_bad_ones_and_releases_after_hold() {
         let mut ecu = VehicleEcu::new(&scenario("[drive]\nmode = \"cut\"\n"));
         let mut tx = Sender::<BrakeCmd>::new();
-        let cmd = Frame::of(&tx.protect(BrakeCmd::new(true, 1.5).unwrap()), 0);
+        let cmd = Frame::of(&tx.protect(BrakeCmd::new(true, 1.5, 0).unwrap()), 0);
         ecu.on_frame(&cmd);
         run_ms(&mut ecu, 300);
         assert!((ecu.truth().i_applied_a - 1.5).abs() < 1e-9);
         assert!(ecu.truth().p_brake_pa > 1e6);
         // Repeated and corrupted commands change nothing.
         ecu.on_frame(&cmd);
-        let mut bad = Frame::of(&tx.protect(BrakeCmd::new(true, 0.0).unwrap()), 0);
+        let mut bad = Frame::of(&tx.protect(BrakeCmd::new(true, 0.0, 0).unwrap()), 0);
         bad.data[2] ^= 1;
         ecu.on_frame(&bad);
         let s = ecu.brake_unit_stats();
@@ -378,6 +399,43 @@ mod tests {
         run_ms(&mut ecu, 3);
         assert_eq!(ecu.truth().i_applied_a, 0.0);
         assert_eq!(ecu.brake_unit_stats().timeouts, 1);
+    }
+
+    #[test]
+    fn brake_unit_ramps_over_ramp_time_from_what_it_applies() {
+        let mut ecu = VehicleEcu::new(&scenario("[drive]\nmode = \"cut\"\n"));
+        let mut tx = Sender::<BrakeCmd>::new();
+        let mut send = |ecu: &mut VehicleEcu, i: f64, request: bool, ramp_ms: u8| {
+            let c = tx.protect(BrakeCmd::new(request, i, ramp_ms).unwrap());
+            ecu.on_frame(&Frame::of(&c, ecu.t_ns()));
+        };
+        // 0 ms: at once.
+        send(&mut ecu, 1.0, true, 0);
+        run_ms(&mut ecu, 1);
+        assert!((ecu.truth().i_applied_a - 1.0).abs() < 1e-12);
+        run_ms(&mut ecu, 99);
+        // 100 ms to 2 A: halfway after 50, there after 100, then held.
+        send(&mut ecu, 2.0, true, 100);
+        run_ms(&mut ecu, 50);
+        assert!(
+            (ecu.truth().i_applied_a - 1.5).abs() < 0.011,
+            "{}",
+            ecu.truth().i_applied_a
+        );
+        // (A step applies the current of its start: 100 ms is the 101st.)
+        run_ms(&mut ecu, 51);
+        assert!((ecu.truth().i_applied_a - 2.0).abs() < 1e-12);
+        // A new command halfway through a ramp starts from where it is.
+        send(&mut ecu, 0.0, true, 100);
+        run_ms(&mut ecu, 50);
+        let mid = ecu.truth().i_applied_a;
+        send(&mut ecu, 2.0, true, 100);
+        run_ms(&mut ecu, 1);
+        assert!((ecu.truth().i_applied_a - mid).abs() < 0.03, "{mid}");
+        // No request: released at once, whatever the ramp.
+        send(&mut ecu, 2.0, false, 100);
+        run_ms(&mut ecu, 1);
+        assert_eq!(ecu.truth().i_applied_a, 0.0);
     }
 
     #[test]

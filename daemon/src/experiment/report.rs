@@ -652,6 +652,9 @@ pub struct SweepStats {
     pub jerk_beyond_pattern_mps3: (f64, f64, f64),
     /// decel_2s_peak p50, p95, max over the feasible runs, m/s^2.
     pub decel_2s_peak_mps2: (f64, f64, f64),
+    /// Peak jerk of 10 ms averages (the command's steps show here, not in
+    /// the 1 s figure), p50, p95, max over the feasible runs, m/s^3.
+    pub peak_jerk_10ms_mps3: (f64, f64, f64),
     /// Feasible runs that did not come to rest.
     pub not_stopped_feasible: usize,
 }
@@ -684,6 +687,7 @@ pub fn sweep_stats(results: &[SweepResult], laws: &[Law]) -> Vec<SweepStats> {
                     r.metrics.jerk_1s_peak_mps3 - r.metrics.pattern_jerk_mps3
                 }),
                 decel_2s_peak_mps2: q(&|r| r.metrics.decel_2s_peak_mps2),
+                peak_jerk_10ms_mps3: q(&|r| r.metrics.peak_jerk_mps3),
                 not_stopped_feasible: fe.iter().filter(|r| !r.metrics.stopped).count(),
             });
         }
@@ -791,16 +795,17 @@ pub fn write_sweep(
     );
     let _ = writeln!(
         md,
-        "| law | hold | runs | feasible | collisions (all) | rolled after stop, max, m | \\|stop error\\| p50, m | p95, m | max, m | overshoot max, m | jerk beyond pattern p50, m/s³ | p95 | max | 2 s decel p95, m/s² | feasible, did not stop |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+        "| law | hold | runs | feasible | collisions (all) | rolled after stop, max, m | \\|stop error\\| p50, m | p95, m | max, m | overshoot max, m | jerk beyond pattern p50, m/s³ | p95 | max | 10 ms peak jerk p50, m/s³ | p95 | 2 s decel p95, m/s² | feasible, did not stop |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
     );
     for s in &stats {
         let (a, b, c) = s.stop_error_abs_m;
         let (_, _, oi) = s.overshoot_m;
         let (j1, j2, j3) = s.jerk_beyond_pattern_mps3;
         let (_, d2, _) = s.decel_2s_peak_mps2;
+        let (p1, p2, _) = s.peak_jerk_10ms_mps3;
         let _ = writeln!(
             md,
-            "| {} | {} | {} | {} | {} | {:.3} | {a:.3} | {b:.3} | {c:.3} | {oi:.3} | {j1:.2} | {j2:.2} | {j3:.2} | {d2:.2} | {} |",
+            "| {} | {} | {} | {} | {} | {:.3} | {a:.3} | {b:.3} | {c:.3} | {oi:.3} | {j1:.2} | {j2:.2} | {j3:.2} | {p1:.1} | {p2:.1} | {d2:.2} | {} |",
             s.law,
             if s.hold { "on" } else { "off" },
             s.runs,
@@ -874,7 +879,8 @@ pub fn write_sweep(
     let _ = writeln!(
         md,
         "\nA collision is a closest gap below 0. The jerk is the peak of |a(t) - a(t - 1 s)| on 10 ms averages while moving, \
-         against the pattern's own 1.5 A_max^2 / V_in as first planned; the 2 s deceleration is ISO 15622's average over 2 s.\n"
+         against the pattern's own 1.5 A_max^2 / V_in as first planned; the 10 ms peak jerk is the largest rate of change of \
+         those 10 ms averages themselves, where the steps of the command show; the 2 s deceleration is ISO 15622's average over 2 s.\n"
     );
     for (name, cap) in [
         ("fig_sweep_stop_error", "Distribution of |stop error|"),
