@@ -8,11 +8,16 @@ target/release on PATH (so `felbrake` is the binary just built), except:
   log of the reader's own, or minutes of fuzzing;
 - the line `./tests/run`: this is part of it.
 
+The examples write to fixed paths under /tmp; those are removed first, so
+that a log the README names `-001` is this run's (felbrake never writes
+over a log: on a second run it would be `-002`).
+
 Exits non-zero, naming the line, at the first command that fails.
 """
 
 import os
 import re
+import shutil
 import subprocess
 import sys
 
@@ -32,6 +37,12 @@ def main():
     env = dict(os.environ)
     env["PATH"] = os.path.join(ROOT, "target", "release") + os.pathsep + env["PATH"]
     ran = skipped = 0
+    tested = "\n".join(body for info, body in blocks(text) if "no-test" not in info)
+    for path in sorted(set(re.findall(r"/tmp/[\w.-]+", tested))):
+        if os.path.isdir(path) and not os.path.islink(path):
+            shutil.rmtree(path)
+        elif os.path.lexists(path):
+            os.remove(path)
     for info, body in blocks(text):
         if "no-test" in info:
             skipped += 1

@@ -310,7 +310,9 @@ pub struct CycleJson {
     pub i_fb_a: f64,
     /// Solenoid current command after the guard, A.
     pub i_cmd_a: f64,
-    /// Over how long the actuator ramps to it (BRAKE_CMD's RAMP_TIME), ms.
+    /// Over how long the actuator ramps to it (BRAKE_CMD's RAMP_TIME), ms;
+    /// 0 in logs written before the field existed.
+    #[serde(default)]
     pub cmd_ramp_ms: u8,
     /// Braking requested.
     pub brake_request: bool,
