@@ -148,6 +148,10 @@ pub enum RxKind {
     CounterJumped,
     /// A signal outside its range.
     OutOfRange,
+    /// Valid on the wire, but its values contradict each other or what the
+    /// receiver accepted before (found by the receiver's user, see
+    /// [`Receiver::reject_implausible`]).
+    Implausible,
 }
 
 impl RxError {
@@ -182,6 +186,8 @@ pub struct RxStats {
     pub counter_jumped: u64,
     /// Frames with a signal out of range.
     pub out_of_range: u64,
+    /// Frames valid on the wire whose values were implausible.
+    pub implausible: u64,
 }
 
 impl RxStats {
@@ -192,6 +198,7 @@ impl RxStats {
             + self.counter_repeated
             + self.counter_jumped
             + self.out_of_range
+            + self.implausible
     }
 
     fn count(&mut self, kind: RxKind) {
@@ -202,6 +209,7 @@ impl RxStats {
             RxKind::CounterRepeated => &mut self.counter_repeated,
             RxKind::CounterJumped => &mut self.counter_jumped,
             RxKind::OutOfRange => &mut self.out_of_range,
+            RxKind::Implausible => &mut self.implausible,
         };
         *slot = slot.saturating_add(1);
     }
@@ -247,6 +255,15 @@ impl<M: Message> Receiver<M> {
     /// Outcome counts so far.
     pub fn stats(&self) -> &RxStats {
         &self.stats
+    }
+
+    /// Counts the frame [`Receiver::receive`] last accepted as implausible
+    /// instead: its checksum and counter were right (about 1 in 256 random
+    /// payloads pass CRC-8), its values were not. The counter state stays
+    /// where the frame put it.
+    pub fn reject_implausible(&mut self) {
+        self.stats.ok = self.stats.ok.saturating_sub(1);
+        self.stats.count(RxKind::Implausible);
     }
 
     /// Checks one payload: length, checksum, ranges, then the counter.

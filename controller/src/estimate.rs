@@ -467,13 +467,7 @@ mod tests {
         // stop point is ever predicted.
         let cfg = ControllerConfig::default();
         let mut est = Estimator::new();
-        let mut seed: u64 = 0x2545_f491_4f6c_dd1d;
-        let mut uniform = move || {
-            seed ^= seed << 13;
-            seed ^= seed >> 7;
-            seed ^= seed << 17;
-            (seed >> 11) as f64 / (1u64 << 53) as f64
-        };
+        let mut uniform = crate::testing::uniform(0x2545_f491_4f6c_dd1d);
         let (mut fast_crossings, mut stops) = (0, 0);
         for _ in 0..6000 {
             let noise = 0.05 * ((0..12).map(|_| uniform()).sum::<f64>() - 6.0);

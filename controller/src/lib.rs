@@ -61,6 +61,8 @@ pub mod plan;
 pub mod segment;
 pub mod stop;
 mod supervisor;
+#[cfg(test)]
+mod testing;
 
 pub use can_defs::{CtrlState, FaultCode};
 pub use config::{ConfigError, ControlLaw, ControllerConfig, G_MPS2, NetworkConfig};

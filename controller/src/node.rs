@@ -176,9 +176,49 @@ pub struct ControlNode {
     pressure: Track<BrakePressure>,
     driver: Track<DriverInput>,
     lead_wheel_mps: Option<f64>,
+    /// A frame of an input message was rejected since the last cycle.
+    rejected_since_cycle: bool,
     ignored: u64,
     tx_cmd: Sender<BrakeCmd>,
     tx_status: Sender<BrakeCtrlStatus>,
+}
+
+/// The wheel speeds may differ by this much plus `WHEEL_SPREAD_SHARE` of
+/// the fastest, km/h: a wheel reads 0 below its 3 km/h cut-off while
+/// another reads just above it.
+const WHEEL_SPREAD_KPH: f64 = 4.0;
+/// Share of the fastest wheel the others may be below it: the inner wheels
+/// of a 5 m turn with a 1.5 m track run about 25 % slower.
+const WHEEL_SPREAD_SHARE: f64 = 0.25;
+/// The fastest the mean wheel speed may change, km/h per s: 2.5 G, above
+/// any braking the tyres give, with wheels starting to lock.
+const WHEEL_RATE_KPH_PER_S: f64 = 2.5 * crate::G_MPS2 * 3.6;
+/// Added to the change allowed, km/h: two quanta of 0.01 and the noise.
+const WHEEL_RATE_MARGIN_KPH: f64 = 1.0;
+/// Below this the rate is not judged, km/h: the sensors' cut-off (3 km/h
+/// in the DBC's comment) makes a wheel fall from it to 0 in one frame.
+const WHEEL_RATE_FLOOR_KPH: f64 = 4.0;
+
+/// Whether four wheel speeds that passed E2E can be the car's: consistent
+/// with each other, and with `prev`, the last accepted within its timeout,
+/// at a physical rate. About 1 in 256 random payloads pass CRC-8 (a bus
+/// flooded on felbrake's IDs); their speeds are not the car's.
+fn wheels_plausible(m: &WheelSpeeds, prev: Option<(WheelSpeeds, u64)>, t_ns: u64) -> bool {
+    let w = m.all_kph();
+    let (lo, hi) = w
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+            (lo.min(*v), hi.max(*v))
+        });
+    if hi - lo > WHEEL_SPREAD_KPH + WHEEL_SPREAD_SHARE * hi {
+        return false;
+    }
+    let Some((p, t_prev)) = prev else {
+        return true;
+    };
+    let mean = |w: [f64; 4]| (w.iter().sum::<f64>() / 4.0).max(WHEEL_RATE_FLOOR_KPH);
+    let dt_s = t_ns.saturating_sub(t_prev) as f64 * 1e-9;
+    (mean(w) - mean(p.all_kph())).abs() <= WHEEL_RATE_KPH_PER_S * dt_s + WHEEL_RATE_MARGIN_KPH
 }
 
 fn kph_to_mps(v: f64) -> f64 {
@@ -197,6 +237,7 @@ impl ControlNode {
             pressure: Track::new(cfg.timeout_brake_pressure_ms, d),
             driver: Track::new(cfg.timeout_driver_input_ms, d),
             lead_wheel_mps: None,
+            rejected_since_cycle: false,
             ignored: 0,
             tx_cmd: Sender::new(),
             tx_status: Sender::new(),
@@ -238,9 +279,29 @@ impl ControlNode {
 
     /// Checks one received frame and keeps it if valid.
     pub fn on_frame(&mut self, f: &Frame) -> Verdict {
+        let verdict = self.check_frame(f);
+        self.rejected_since_cycle |= matches!(verdict, Verdict::Rejected(_));
+        verdict
+    }
+
+    fn check_frame(&mut self, f: &Frame) -> Verdict {
         let data = f.payload();
         match f.id {
-            WheelSpeeds::ID => self.wheel.on_frame(data, f.t_ns),
+            WheelSpeeds::ID => {
+                let before = self.wheel.newest;
+                let prev =
+                    before.filter(|(_, t)| f.t_ns.saturating_sub(*t) <= self.wheel.timeout_ns);
+                let v = self.wheel.on_frame(data, f.t_ns);
+                if v == Verdict::Accepted
+                    && let Some((m, _)) = self.wheel.newest
+                    && !wheels_plausible(&m, prev, f.t_ns)
+                {
+                    self.wheel.newest = before;
+                    self.wheel.rx.reject_implausible();
+                    return Verdict::Rejected(RxKind::Implausible);
+                }
+                v
+            }
             LeadObject::ID => {
                 let v = self.lead.on_frame(data, f.t_ns);
                 if v == Verdict::Accepted {
@@ -292,6 +353,7 @@ impl ControlNode {
             }),
             brake_pressure_pa: pressure.map(|p| p.pressure_mpa() * 1e6),
             io_fault,
+            rx_rejected: std::mem::take(&mut self.rejected_since_cycle),
         };
         let outputs = self.ctrl.step(&inputs, dt_s);
         let cmd = self.tx_cmd.protect(brake_cmd(&outputs));
@@ -428,6 +490,70 @@ mod tests {
         assert!(matches!(n.on_frame(&bad), Verdict::Rejected(_)));
         let out = n.cycle(45 * MS, 0.01, None);
         assert!((out.inputs.lead.unwrap().wheel_mps.unwrap() - 29.0 / 3.6).abs() < 1e-9);
+    }
+
+    #[test]
+    fn wheel_speeds_that_cannot_be_the_car_s_are_rejected_and_not_learned_from() {
+        let mut n = node();
+        let w = |kph: [f64; 4], c: u8, t_ns: u64| {
+            let m = WheelSpeeds::new(kph[0], kph[1], kph[2], kph[3]).unwrap();
+            Frame::of(&stamp(m, c), t_ns)
+        };
+        assert_eq!(n.on_frame(&w([24.8; 4], 0, 0)), Verdict::Accepted);
+        // Right checksum and counter, the flood's values: far apart.
+        let flood = w([78.5, 43.7, 56.1, 12.2], 1, 10 * MS);
+        assert_eq!(n.on_frame(&flood), Verdict::Rejected(RxKind::Implausible));
+        // Together, but 20 km/h away 10 ms later.
+        let jump = w([44.8; 4], 2, 20 * MS);
+        assert_eq!(n.on_frame(&jump), Verdict::Rejected(RxKind::Implausible));
+        // A tight turn and a hard stop are the car's.
+        assert_eq!(
+            n.on_frame(&w([24.0, 19.0, 24.0, 19.0], 3, 30 * MS)),
+            Verdict::Accepted
+        );
+        assert_eq!(n.on_frame(&w([20.9; 4], 4, 40 * MS)), Verdict::Accepted);
+        let c = n.counters().wheel_speeds;
+        assert_eq!((c.ok, c.implausible, c.rejected()), (3, 2, 2));
+        let out = n.cycle(45 * MS, 0.1, None);
+        let v = out.inputs.wheel_speeds_mps.unwrap();
+        assert!(
+            (v[0] - 20.9 / 3.6).abs() < 1e-9,
+            "the implausible frames never reach it"
+        );
+        assert!(out.inputs.rx_rejected && out.outputs.flags.input_rejected);
+        // The next cycle had no rejection.
+        assert_eq!(n.on_frame(&w([20.8; 4], 5, 50 * MS)), Verdict::Accepted);
+        assert!(!n.cycle(145 * MS, 0.1, None).inputs.rx_rejected);
+        // After the stream went stale, any speed is taken afresh.
+        assert_eq!(n.on_frame(&w([60.0; 4], 6, 900 * MS)), Verdict::Accepted);
+    }
+
+    #[test]
+    fn of_random_wheel_speeds_that_pass_the_checksum_hardly_any_reach_the_controller() {
+        // A flood on WHEEL_SPEEDS: each frame that gets through CRC-8 (1 in
+        // 256) carries four random speeds; the car does 24.8 km/h.
+        let mut uniform = crate::testing::uniform(0x9e37_79b9_7f4a_7c15);
+        let (mut accepted, n_frames) = (0, 10_000u64);
+        for k in 0..n_frames {
+            let mut n = node();
+            let t = |ms: u64| ms * MS;
+            let good = WheelSpeeds::new(24.8, 24.8, 24.8, 24.8).unwrap();
+            n.on_frame(&Frame::of(&stamp(good, 0), t(0)));
+            let kph: Vec<f64> = (0..4)
+                .map(|_| (uniform() * 8190.0).round() / 100.0)
+                .collect();
+            let m = WheelSpeeds::new(kph[0], kph[1], kph[2], kph[3]).unwrap();
+            let v = n.on_frame(&Frame::of(&stamp(m, 1), t(10 + k % 10)));
+            if v == Verdict::Accepted {
+                accepted += 1;
+                // The few that pass are within the rate of the car's speed.
+                let mean = kph.iter().sum::<f64>() / 4.0;
+                assert!((mean - 24.8).abs() < 2.5, "{kph:?}");
+            }
+        }
+        // With the spread and the rate both checked: 0.13 % here, so about
+        // 1 in 200 000 frames of a flood reach the controller.
+        assert!(accepted * 200 < n_frames, "{accepted} of {n_frames}");
     }
 
     #[test]

@@ -93,6 +93,9 @@ pub struct Inputs {
     pub brake_pressure_pa: Option<f64>,
     /// A fault the I/O layer found (bus-off, interface down); `None` if none.
     pub io_fault: Option<FaultCode>,
+    /// A frame of an input message was rejected since the last cycle (E2E
+    /// or plausibility): the cycle is not learned from.
+    pub rx_rejected: bool,
 }
 
 /// Conditions of one cycle's output, for the log.
@@ -108,7 +111,9 @@ pub struct Flags {
     pub a_max_raised: bool,
     /// A learning update was refused because it was not finite.
     pub update_refused: bool,
-    /// An input was present but not finite or out of range, and was ignored.
+    /// An input was present but not finite or out of range, and was
+    /// ignored; or a frame of an input message was rejected since the last
+    /// cycle (E2E, plausibility).
     pub input_rejected: bool,
     /// The safety floor raised the command.
     pub floor_active: bool,
@@ -354,7 +359,10 @@ impl Controller {
         } else {
             0.0
         };
-        let mut flags = Flags::default();
+        let mut flags = Flags {
+            input_rejected: inp.rx_rejected,
+            ..Flags::default()
+        };
 
         // 1. Control data. Inputs that are present but unusable count as
         //    absent.
@@ -945,6 +953,7 @@ mod tests {
             }),
             brake_pressure_pa: None,
             io_fault: None,
+            rx_rejected: false,
         }
     }
 
@@ -1376,6 +1385,7 @@ mod tests {
                     }),
                     brake_pressure_pa: Some(p_mpa * 1e6),
                     io_fault: None,
+                    rx_rejected: false,
                 },
                 dt,
             );
@@ -1739,6 +1749,7 @@ mod tests {
                     driver: d.map(|(armed, brake_pedal, accel_pedal_pct)| DriverInputs { armed, brake_pedal, accel_pedal_pct }),
                     brake_pressure_pa: None,
                     io_fault: None,
+                    rx_rejected: false,
                 };
                 let o = c.step(&inp, dt);
                 proptest::prop_assert!(o.i_cmd_a.is_finite());

@@ -81,9 +81,26 @@ impl<M: Message> Tx<M> {
 
     /// The frame of `msg` as the sender puts it out at `now_ns`, with the
     /// scenario's sender faults (NaN, stuck counter) applied.
-    fn finish(&mut self, msg: M, faults: &[FaultSpec], t_s: f64, now_ns: u64) -> Frame {
+    fn finish(
+        &mut self,
+        msg: M,
+        faults: &[FaultSpec],
+        t_s: f64,
+        now_ns: u64,
+        rng: &mut Rng,
+    ) -> Frame {
         let msg = if fault_active(faults, FaultKind::Nan, t_s, M::ID) {
             not_available(msg)
+        } else {
+            msg
+        };
+        let p_random = faults
+            .iter()
+            .filter(|f| f.kind == FaultKind::RandomValues && f.active(t_s) && f.hits(M::ID))
+            .map(|f| f.probability)
+            .fold(0.0, f64::max);
+        let msg = if p_random > 0.0 && rng.chance(p_random) {
+            random_values(msg, rng)
         } else {
             msg
         };
@@ -103,6 +120,22 @@ impl<M: Message> Tx<M> {
     }
 }
 
+/// Writes a random value within its DBC range into every signal but the
+/// checksum and counter (which protection writes).
+fn random_values<M: Message>(msg: M, rng: &mut Rng) -> M {
+    let mut bytes = msg.into_bytes();
+    for s in M::SIGNALS
+        .iter()
+        .filter(|s| s.name != "CHECKSUM" && s.name != "COUNTER")
+    {
+        let v = s.min + rng.uniform() * (s.max - s.min);
+        // In range by construction; a value the grid rounds past the
+        // maximum is left as it was.
+        let _ = s.encode(&mut bytes, v);
+    }
+    M::from_bytes_unchecked(bytes)
+}
+
 /// Writes raw all-ones into every unsigned signal: "not available".
 fn not_available<M: Message>(msg: M) -> M {
     let mut bytes = msg.into_bytes();
@@ -119,6 +152,9 @@ pub struct VehicleEcu {
     vehicle: Vehicle,
     actuator: Actuator,
     sensors: Sensors,
+    /// Draws of the sender faults (random values), a stream of its own so
+    /// that a fault does not change the sensors' noise.
+    fault_rng: Rng,
     step_ns: u64,
     t_ns: u64,
     wheel: Tx<WheelSpeeds>,
@@ -149,6 +185,7 @@ impl VehicleEcu {
             vehicle,
             actuator: Actuator::new(sc.actuator, step_s),
             sensors: Sensors::new(sc.sensors, Rng::new(sc.seed, 1)),
+            fault_rng: Rng::new(sc.seed, 3),
             step_ns: u64::from(sc.ecu.step_us) * 1000,
             t_ns: 0,
             // Offsets spread the messages over the 10 ms grid.
@@ -297,13 +334,16 @@ impl VehicleEcu {
         if self.wheel.due(now) && !dropout(WheelSpeeds::ID) {
             let w = self.sensors.wheel_speeds_kph(truth.v_mps);
             if let Ok(m) = WheelSpeeds::new(w[0], w[1], w[2], w[3]) {
-                send(self.wheel.finish(m, faults, t_s, now));
+                send(self.wheel.finish(m, faults, t_s, now, &mut self.fault_rng));
             }
         }
         if self.pressure.due(now) && !dropout(BrakePressure::ID) {
             let p = self.sensors.pressure_mpa(truth.p_brake_pa);
             if let Ok(m) = BrakePressure::new(p) {
-                send(self.pressure.finish(m, faults, t_s, now));
+                send(
+                    self.pressure
+                        .finish(m, faults, t_s, now, &mut self.fault_rng),
+                );
             }
         }
         if self.lead_tx.due(now) {
@@ -323,13 +363,16 @@ impl VehicleEcu {
                 r.dist_m = (r.dist_m + jump).clamp(0.0, 250.0);
             }
             if let Ok(m) = LeadObject::new(r.valid, r.dist_m, r.v_rel_mps) {
-                send(self.lead_tx.finish(m, faults, t_s, now));
+                send(
+                    self.lead_tx
+                        .finish(m, faults, t_s, now, &mut self.fault_rng),
+                );
             }
         }
         if self.driver.due(now) && !dropout(DriverInput::ID) {
             let d = self.sc.driver_at(t_s);
             if let Ok(m) = DriverInput::new(d.arm, d.brake_pedal, d.accel_pct) {
-                send(self.driver.finish(m, faults, t_s, now));
+                send(self.driver.finish(m, faults, t_s, now, &mut self.fault_rng));
             }
         }
     }

@@ -109,6 +109,10 @@ pub enum FaultKind {
     /// The radar's distance jumps by `offset_m` (a ghost target, a lost
     /// track re-acquired on another object).
     RadarJump,
+    /// The sender's signals carry random values within their DBC ranges,
+    /// correctly protected (with `probability` per frame): what gets
+    /// through CRC-8 of a bus flooded with random payloads on the ID.
+    RandomValues,
 }
 
 /// One fault, active from `from_s` to `to_s`.
@@ -127,7 +131,8 @@ pub struct FaultSpec {
     /// End, s.
     #[serde(default = "forever")]
     pub to_s: f64,
-    /// Probability per frame, for loss, delay and corruption.
+    /// Probability per frame, for loss, delay, corruption and random
+    /// values.
     #[serde(default = "one")]
     pub probability: f64,
     /// Extra delay, ms.

@@ -158,6 +158,13 @@ pub fn cases() -> Vec<(String, Change)> {
         ));
     }
     v.push((
+        "WHEEL_SPEEDS with random values on 10 % of frames, correctly protected (a flood through CRC-8)".into(),
+        Box::new(|sc| {
+            sc.faults
+                .push(spec(K::RandomValues, Some(M::WheelSpeeds), 0.1))
+        }),
+    ));
+    v.push((
         "WHEEL_SPEEDS counter stuck".into(),
         Box::new(|sc| {
             sc.faults
@@ -353,6 +360,7 @@ pub fn bad_inputs(w1: Network) -> Vec<InputRow> {
         }),
         brake_pressure_pa: Some(1.0e6),
         io_fault: None,
+        rx_rejected: false,
     };
     type Bad = Box<dyn Fn(&mut Inputs)>;
     let lead = |dist_m: f64, v_rel_mps: f64| -> Bad {
@@ -513,7 +521,14 @@ pub fn write(
          dropout is carried on by odometry too; the car then does not enter Holding (there is no evidence of rest without the radar) \
          and keeps braking. A lost radar before engagement keeps the controller Armed.\n\n\
          Out-of-range values on the wire (a raw value the DBC's range excludes) are rejected by the receiver and counted \
-         (`out_of_range`); their handling is covered by the can-defs property tests rather than a row here."
+         (`out_of_range`); their handling is covered by the can-defs property tests rather than a row here.\n\n\
+         Values that pass E2E but cannot be the car's are rejected too (`implausible` in /can/rx, per message): four wheel \
+         speeds further apart than 4 km/h plus 25 % of the fastest, or a mean that moved faster than 2.5 G from the last accepted \
+         one (above 4 km/h, where the sensors' cut-off does not make it jump). About 1 in 256 random payloads pass CRC-8; of \
+         those, about 1 in 800 pass both checks (`controller/src/node.rs`, test \
+         `of_random_wheel_speeds_that_pass_the_checksum_hardly_any_reach_the_controller`), and a cycle with any rejected \
+         frame is not learned from. The random-values row above: every such frame was rejected; three in a row (0.1 % of \
+         frames at 10 %) leave WHEEL_SPEEDS stale for its 30 ms timeout, which is a WheelSpeedStale fault like lost frames."
     );
     std::fs::write(dir.join("REPORT.md"), md)
 }
