@@ -74,6 +74,7 @@ pub fn init_tracing(default_level: &str) {
         .with(
             tracing_subscriber::fmt::layer()
                 .with_writer(std::io::stderr)
+                .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
                 .with_target(false),
         )
         .init();
@@ -86,10 +87,43 @@ fn load(path: &Path) -> Result<(Config, String)> {
     Ok((cfg, text))
 }
 
+/// What the configuration asks of this machine, checked before any work:
+/// the CPU to pin the loop to exists and may be used, the log directory is
+/// not a file, the weights file is not a directory.
+fn check_host(cfg: &Config) -> Result<()> {
+    let mut errors = Vec::new();
+    if let Some(cpu) = cfg.control_loop.cpu
+        && felbrake::rt::cpu_allowed(cpu) == Some(false)
+    {
+        let n = std::thread::available_parallelism().map_or(0, usize::from);
+        errors.push(format!(
+            "loop.cpu = {cpu}: this process may not run there (it may use {n} CPUs; CPUs count from 0)"
+        ));
+    }
+    if cfg.log.enabled && cfg.log.dir.exists() && !cfg.log.dir.is_dir() {
+        errors.push(format!(
+            "log.dir = {}: is not a directory",
+            cfg.log.dir.display()
+        ));
+    }
+    if cfg.paths.weights.is_dir() {
+        errors.push(format!(
+            "paths.weights = {}: is a directory, must name a file",
+            cfg.paths.weights.display()
+        ));
+    }
+    if errors.is_empty() {
+        Ok(())
+    } else {
+        Err(anyhow::anyhow!("{}", errors.join("; ")))
+    }
+}
+
 /// `felbrake check-config FILE`: parse and validate, print the effective
 /// configuration.
 pub fn check_config(path: &Path, quiet: bool) -> Result<()> {
     let (cfg, _) = load(path)?;
+    check_host(&cfg)?;
     if !quiet {
         print!(
             "{}",
@@ -128,6 +162,7 @@ pub fn run_daemon(a: &RunArgs) -> Result<()> {
                 .join("; ")
         )
     })?;
+    check_host(&cfg)?;
     let mut max_cycles = a.max_cycles;
     let bus = match &a.sim {
         None => BusChoice::Socket,

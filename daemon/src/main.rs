@@ -150,7 +150,45 @@ fn quiet_broken_pipe(r: Result<()>) -> Result<()> {
     }
 }
 
-fn main() -> Result<()> {
+/// Longest error line printed, bytes: a configuration value of megabytes
+/// is named, not repeated.
+const ERROR_LINE_MAX: usize = 2000;
+
+/// The error for a user: one line, each cause once, at most
+/// `ERROR_LINE_MAX` bytes; its backtrace only with FELBRAKE_BACKTRACE set
+/// (captured when RUST_BACKTRACE or RUST_LIB_BACKTRACE is set too), since
+/// a user's mistake is not a bug.
+fn report_error(e: &anyhow::Error) {
+    let line = format!("{e:#}");
+    if line.len() > ERROR_LINE_MAX {
+        let mut end = ERROR_LINE_MAX;
+        while !line.is_char_boundary(end) {
+            end -= 1;
+        }
+        eprintln!(
+            "Error: {}... ({} bytes more)",
+            &line[..end],
+            line.len() - end
+        );
+    } else {
+        eprintln!("Error: {line}");
+    }
+    if std::env::var_os("FELBRAKE_BACKTRACE").is_some() {
+        eprintln!("{}", e.backtrace());
+    }
+}
+
+fn main() -> std::process::ExitCode {
+    match run() {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            report_error(&e);
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run() -> Result<()> {
     let cli = Cli::parse();
     // The simulation prints its own result; the daemon loop it runs for
     // the log speaks only of what went wrong (RUST_LOG=info for the rest).

@@ -75,6 +75,24 @@ pub fn set_fifo(priority: u8) -> Result<(), RtError> {
     })
 }
 
+/// Whether this process may run on `cpu` (its affinity mask, which also
+/// leaves out CPUs the machine does not have); `None` if it cannot be read.
+pub fn cpu_allowed(cpu: usize) -> Option<bool> {
+    if cpu >= libc::CPU_SETSIZE as usize {
+        return Some(false);
+    }
+    // SAFETY: a zeroed cpu_set_t is a valid empty set that
+    // sched_getaffinity fills within its size; CPU_ISSET reads within it
+    // for cpu < CPU_SETSIZE, checked above.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+            return None;
+        }
+        Some(libc::CPU_ISSET(cpu, &set))
+    }
+}
+
 /// Pins the calling thread to one CPU.
 pub fn pin_to_cpu(cpu: usize) -> Result<(), RtError> {
     // SAFETY: a zeroed cpu_set_t is a valid empty set; CPU_SET writes

@@ -350,61 +350,125 @@ impl Scenario {
             })
         };
         let v = &self.vehicle;
-        for (key, x) in [
-            ("vehicle.mass_kg", v.mass_kg),
-            ("vehicle.brake_gain_n_per_pa", v.brake_gain_n_per_pa),
-            ("vehicle.pad_mu_scale", v.pad_mu_scale),
-            ("vehicle.tyre_mu", v.tyre_mu),
-            ("actuator.gain_pa_per_a", self.actuator.gain_pa_per_a),
-            ("actuator.p_max_pa", self.actuator.p_max_pa),
-            ("end.max_s", self.end.max_s),
-        ] {
-            if !(x.is_finite() && x > 0.0) {
-                return bad(key, x, "must be a finite number above 0");
-            }
-        }
-        for (key, x) in [
-            ("vehicle.added_mass_kg", v.added_mass_kg),
-            ("vehicle.c_rr", v.c_rr),
-            ("vehicle.cd_a_m2", v.cd_a_m2),
-            ("vehicle.air_density_kg_m3", v.air_density_kg_m3),
-            ("vehicle.v0_kph", v.v0_kph),
-            ("actuator.i_dead_a", self.actuator.i_dead_a),
-            ("actuator.hysteresis_a", self.actuator.hysteresis_a),
-            ("actuator.tau_rise_s", self.actuator.tau_rise_s),
-            ("actuator.tau_fall_s", self.actuator.tau_fall_s),
-            ("actuator.dead_time_s", self.actuator.dead_time_s),
-            ("sensors.wheel_cutoff_kph", self.sensors.wheel_cutoff_kph),
-            ("sensors.wheel_noise_kph", self.sensors.wheel_noise_kph),
-            ("sensors.pressure_noise_pa", self.sensors.pressure_noise_pa),
-            ("sensors.radar_noise_m", self.sensors.radar_noise_m),
+        // Each within its bounds: above 0 (`true`) or 0 and above, and at
+        // most a 50 t vehicle, a tyre's friction of 3, an hour of
+        // simulated time, 250 km/h, the radar's 250 m.
+        for (key, x, above_zero, hi) in [
+            ("vehicle.mass_kg", v.mass_kg, true, 50_000.0),
+            (
+                "vehicle.brake_gain_n_per_pa",
+                v.brake_gain_n_per_pa,
+                true,
+                1.0,
+            ),
+            ("vehicle.pad_mu_scale", v.pad_mu_scale, true, 10.0),
+            ("vehicle.tyre_mu", v.tyre_mu, true, 3.0),
+            (
+                "actuator.gain_pa_per_a",
+                self.actuator.gain_pa_per_a,
+                true,
+                1e8,
+            ),
+            ("actuator.p_max_pa", self.actuator.p_max_pa, true, 1e8),
+            ("end.max_s", self.end.max_s, true, 3600.0),
+            ("vehicle.added_mass_kg", v.added_mass_kg, false, 50_000.0),
+            ("vehicle.c_rr", v.c_rr, false, 1.0),
+            ("vehicle.cd_a_m2", v.cd_a_m2, false, 20.0),
+            (
+                "vehicle.air_density_kg_m3",
+                v.air_density_kg_m3,
+                false,
+                10.0,
+            ),
+            ("vehicle.v0_kph", v.v0_kph, false, 250.0),
+            ("actuator.i_dead_a", self.actuator.i_dead_a, false, 5.0),
+            (
+                "actuator.hysteresis_a",
+                self.actuator.hysteresis_a,
+                false,
+                5.0,
+            ),
+            ("actuator.tau_rise_s", self.actuator.tau_rise_s, false, 10.0),
+            ("actuator.tau_fall_s", self.actuator.tau_fall_s, false, 10.0),
+            (
+                "actuator.dead_time_s",
+                self.actuator.dead_time_s,
+                false,
+                1.0,
+            ),
+            (
+                "sensors.wheel_cutoff_kph",
+                self.sensors.wheel_cutoff_kph,
+                false,
+                81.9,
+            ),
+            (
+                "sensors.wheel_noise_kph",
+                self.sensors.wheel_noise_kph,
+                false,
+                10.0,
+            ),
+            (
+                "sensors.pressure_noise_pa",
+                self.sensors.pressure_noise_pa,
+                false,
+                1e6,
+            ),
+            (
+                "sensors.radar_noise_m",
+                self.sensors.radar_noise_m,
+                false,
+                10.0,
+            ),
             (
                 "sensors.radar_rel_noise_mps",
                 self.sensors.radar_rel_noise_mps,
+                false,
+                10.0,
             ),
-            ("sensors.radar_range_m", self.sensors.radar_range_m),
-            ("lead.distance_m", self.lead.distance_m),
-            ("lead.v_kph", self.lead.v_kph),
-            ("lead.brake_at_s", self.lead.brake_at_s),
-            ("ecu.cmd_hold_ms", self.ecu.cmd_hold_ms),
-            ("end.after_stop_s", self.end.after_stop_s),
+            (
+                "sensors.radar_range_m",
+                self.sensors.radar_range_m,
+                false,
+                250.0,
+            ),
+            ("lead.distance_m", self.lead.distance_m, false, 250.0),
+            ("lead.v_kph", self.lead.v_kph, false, 250.0),
+            ("lead.brake_at_s", self.lead.brake_at_s, false, 3600.0),
+            ("ecu.cmd_hold_ms", self.ecu.cmd_hold_ms, false, 60_000.0),
+            ("end.after_stop_s", self.end.after_stop_s, false, 3600.0),
         ] {
-            if !(x.is_finite() && x >= 0.0) {
-                return bad(key, x, "must be a finite number, 0 or above");
+            let low_ok = if above_zero { x > 0.0 } else { x >= 0.0 };
+            if !(x.is_finite() && low_ok && x <= hi) {
+                let range = if above_zero {
+                    format!("must be above 0 and at most {hi}")
+                } else {
+                    format!("must be within 0..{hi}")
+                };
+                return bad(key, x, &range);
             }
+        }
+        for (k, x) in self.sensors.wheel_scale.iter().enumerate() {
+            if !(x.is_finite() && (0.5..=1.5).contains(x)) {
+                return bad(
+                    &format!("sensors.wheel_scale[{k}]"),
+                    *x,
+                    "must be within 0.5..1.5 (the tyre's radius against nominal)",
+                );
+            }
+        }
+        if self.lead.present && self.lead.distance_m <= 0.0 {
+            return bad(
+                "lead.distance_m",
+                self.lead.distance_m,
+                "must be above 0 when there is a lead (0 starts in contact)",
+            );
         }
         if !(self.road.grade_pct.is_finite() && self.road.grade_pct.abs() <= 30.0) {
             return bad(
                 "road.grade_pct",
                 self.road.grade_pct,
                 "must be within -30..30",
-            );
-        }
-        if self.actuator.dead_time_s > 1.0 {
-            return bad(
-                "actuator.dead_time_s",
-                self.actuator.dead_time_s,
-                "must be at most 1 s",
             );
         }
         if !(0.0..=1.0).contains(&self.sensors.radar_dropout) {
@@ -496,8 +560,32 @@ mod tests {
         let e = Scenario::from_toml("name = \"x\"\n[vehicle]\nmass_kg = -3\n").unwrap_err();
         assert_eq!(
             e.to_string(),
-            "scenario: vehicle.mass_kg = -3: must be a finite number above 0"
+            "scenario: vehicle.mass_kg = -3: must be above 0 and at most 50000"
         );
+        // Beyond the bounds, and the values that once ran silently.
+        for (toml, key) in [
+            ("[vehicle]\nmass_kg = 1e308\n", "vehicle.mass_kg"),
+            (
+                "[sensors]\nwheel_scale = [1.0, nan, 1.0, 1.0]\n",
+                "sensors.wheel_scale[1]",
+            ),
+            (
+                "[sensors]\nwheel_scale = [1.0, 0.0, 1.0, 1.0]\n",
+                "sensors.wheel_scale[1]",
+            ),
+            (
+                "[sensors]\nwheel_scale = [-1.0, 1.0, 1.0, 1.0]\n",
+                "sensors.wheel_scale[0]",
+            ),
+            (
+                "[lead]\npresent = true\ndistance_m = 0\n",
+                "lead.distance_m",
+            ),
+            ("[end]\nmax_s = 1e9\n", "end.max_s"),
+        ] {
+            let e = Scenario::from_toml(&format!("name = \"x\"\n{toml}")).unwrap_err();
+            assert!(e.to_string().contains(key), "{toml}: {e}");
+        }
         let e = Scenario::from_toml("name = \"x\"\n[vehicle]\nmass = 3\n").unwrap_err();
         assert!(matches!(e, ScenarioError::Parse(_)), "{e}");
         let e = Scenario::from_toml("name = \"x\"\n[controller]\neta = -1\n").unwrap_err();
