@@ -3,8 +3,12 @@
 //! frames can be read by can-utils (canplayer, log2asc, ...).
 //!
 //! A candump log line is `(SECONDS.MICROS) IFACE ID#DATA`, the ID in hex
-//! (3 digits standard, 8 extended), DATA as hex pairs. Remote and CAN FD
-//! frames (`ID#R`, `ID##F...`) are not felbrake's and are skipped.
+//! (3 digits standard, 8 extended), DATA as hex pairs. felbrake's bus log
+//! holds classic data frames by their ID, standard up to 0x7FF and extended
+//! above it, so an ID is never changed: a CAN FD frame (`ID##F...`), a
+//! remote frame (`ID#R`) and an extended frame whose ID a standard one
+//! could have (`000001A0#...`) cannot be kept, and are refused with their
+//! line number, or left out and counted when asked ([`parse_log`]).
 
 use std::collections::BTreeMap;
 use std::io::{BufWriter, Write};
@@ -26,7 +30,8 @@ pub struct BusFrame {
     pub frame: Frame,
 }
 
-/// A line that is not a candump log line.
+/// A line that is not a candump log line, or a frame the bus log cannot
+/// keep.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 #[error("line {line}: {reason}")]
 pub struct CandumpError {
@@ -34,6 +39,38 @@ pub struct CandumpError {
     pub line: usize,
     /// What is wrong.
     pub reason: String,
+    /// A well-formed frame of a kind felbrake's bus log cannot keep.
+    pub foreign: Option<Foreign>,
+}
+
+/// Frames of a candump log that felbrake's bus log cannot keep.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Foreign {
+    /// A CAN FD frame.
+    Fd,
+    /// A remote frame.
+    Remote,
+    /// An extended frame with an ID of 0x7FF or less, which the bus log
+    /// would read back as a standard frame.
+    ExtendedLowId,
+}
+
+/// How many frames of each foreign kind [`parse_log`] left out.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Skipped {
+    /// CAN FD frames.
+    pub fd: usize,
+    /// Remote frames.
+    pub remote: usize,
+    /// Extended frames with an ID a standard frame could have.
+    pub extended_low_id: usize,
+}
+
+impl Skipped {
+    /// All frames left out.
+    pub fn total(&self) -> usize {
+        self.fd + self.remote + self.extended_low_id
+    }
 }
 
 fn parse_ts(s: &str) -> Option<u64> {
@@ -48,12 +85,21 @@ fn parse_ts(s: &str) -> Option<u64> {
     sec.checked_mul(1_000_000_000)?.checked_add(ns)
 }
 
-/// Parses one line; Ok(None) for a frame felbrake does not use (remote, FD)
-/// or an empty line.
+/// Parses one line; Ok(None) for an empty line; a frame the bus log cannot
+/// keep is an error with [`CandumpError::foreign`] set.
 pub fn parse_line(line: &str, number: usize) -> Result<Option<BusFrame>, CandumpError> {
     let err = |reason: &str| CandumpError {
         line: number,
         reason: reason.to_string(),
+        foreign: None,
+    };
+    let foreign = |kind: Foreign, what: &str| CandumpError {
+        line: number,
+        reason: format!(
+            "{what}: felbrake's bus log keeps classic data frames with their IDs only \
+             (convert --skip-foreign leaves such frames out and counts them)"
+        ),
+        foreign: Some(kind),
     };
     let line = line.trim();
     if line.is_empty() {
@@ -67,15 +113,28 @@ pub fn parse_line(line: &str, number: usize) -> Result<Option<BusFrame>, Candump
     let (id, data) = body
         .split_once('#')
         .ok_or_else(|| err("no `#` between ID and data"))?;
-    if data.starts_with('#') || data.starts_with('R') || data.starts_with('r') {
-        return Ok(None); // CAN FD or remote frame
-    }
     if !(id.len() == 3 || id.len() == 8) || !id.bytes().all(|b| b.is_ascii_hexdigit()) {
         return Err(err("bad CAN ID (3 or 8 hex digits)"));
     }
+    let extended = id.len() == 8;
     let id = u32::from_str_radix(id, 16).map_err(|_| err("bad CAN ID"))?;
     if id > 0x1FFF_FFFF {
         return Err(err("CAN ID beyond 29 bits"));
+    }
+    if !extended && id > 0x7FF {
+        return Err(err("standard CAN ID beyond 11 bits (0x7FF)"));
+    }
+    if data.starts_with('#') {
+        return Err(foreign(Foreign::Fd, "a CAN FD frame"));
+    }
+    if data.starts_with('R') || data.starts_with('r') {
+        return Err(foreign(Foreign::Remote, "a remote frame"));
+    }
+    if extended && id <= 0x7FF {
+        return Err(foreign(
+            Foreign::ExtendedLowId,
+            "an extended frame with an ID of 0x7FF or less",
+        ));
     }
     if data.len() % 2 != 0 || data.len() > 16 || !data.bytes().all(|b| b.is_ascii_hexdigit()) {
         return Err(err("bad data (up to 8 bytes as hex pairs)"));
@@ -92,15 +151,24 @@ pub fn parse_line(line: &str, number: usize) -> Result<Option<BusFrame>, Candump
     }))
 }
 
-/// Parses a whole log.
-pub fn parse_log(text: &str) -> Result<Vec<BusFrame>, CandumpError> {
+/// Parses a whole log. A frame the bus log cannot keep is an error with
+/// its line number, or, with `skip_foreign`, left out and counted.
+pub fn parse_log(text: &str, skip_foreign: bool) -> Result<(Vec<BusFrame>, Skipped), CandumpError> {
     let mut out = Vec::new();
+    let mut skipped = Skipped::default();
     for (k, line) in text.lines().enumerate() {
-        if let Some(f) = parse_line(line, k + 1)? {
-            out.push(f);
+        match parse_line(line, k + 1) {
+            Ok(Some(f)) => out.push(f),
+            Ok(None) => {}
+            Err(e) if skip_foreign && e.foreign.is_some() => match e.foreign {
+                Some(Foreign::Fd) => skipped.fd += 1,
+                Some(Foreign::Remote) => skipped.remote += 1,
+                _ => skipped.extended_low_id += 1,
+            },
+            Err(e) => return Err(e),
         }
     }
-    Ok(out)
+    Ok((out, skipped))
 }
 
 /// One candump log line.
@@ -249,8 +317,28 @@ mod tests {
             format_line(ext.t_ns, "can0", &ext.frame),
             "(1.500000) can0 18FF0011#"
         );
-        assert_eq!(parse_line("(1.0) can0 123#R", 3), Ok(None));
-        assert_eq!(parse_line("(1.0) can0 123##1AA", 4), Ok(None));
+        // Kept or refused, never changed: FD, remote and an extended frame
+        // with a standard-looking ID are refused; a 3-digit ID beyond 11
+        // bits is not a standard frame.
+        let kind = |l: &str| parse_line(l, 3).unwrap_err().foreign;
+        assert_eq!(kind("(1.0) can0 123#R"), Some(Foreign::Remote));
+        assert_eq!(kind("(1.0) can0 123##1AA"), Some(Foreign::Fd));
+        assert_eq!(kind("(1.0) can0 000001A0#00"), Some(Foreign::ExtendedLowId));
+        assert_eq!(kind("(1.0) can0 800#00"), None);
+        let log =
+            "(1.0) can0 1A0#00\n(1.1) can0 123#R\n(1.2) can0 000001A0#00\n(1.3) can0 123##1AA\n";
+        let e = parse_log(log, false).unwrap_err();
+        assert_eq!((e.line, e.foreign), (2, Some(Foreign::Remote)));
+        let (frames, skipped) = parse_log(log, true).unwrap();
+        assert_eq!(frames.len(), 1);
+        assert_eq!(
+            skipped,
+            Skipped {
+                fd: 1,
+                remote: 1,
+                extended_low_id: 1
+            }
+        );
         for bad in [
             "garbage",
             "(x.1) can0 123#00",

@@ -68,6 +68,11 @@ pub struct ConvertArgs {
     /// Interface name written into the candump log.
     #[arg(long, default_value = "can0")]
     pub iface: String,
+    /// Leave out the frames of a candump log that felbrake's bus log cannot
+    /// keep (CAN FD, remote, extended frames with an ID of 0x7FF or less),
+    /// and say how many, instead of refusing the log at the first one.
+    #[arg(long)]
+    pub skip_foreign: bool,
 }
 
 /// Both paths name the same existing file (through links too).
@@ -90,8 +95,17 @@ pub fn convert(a: &ConvertArgs) -> Result<()> {
         (false, true) => {
             let text = std::fs::read_to_string(&a.input)
                 .with_context(|| format!("reading {}", a.input.display()))?;
-            let frames =
-                candump::parse_log(&text).with_context(|| a.input.display().to_string())?;
+            let (frames, skipped) = candump::parse_log(&text, a.skip_foreign)
+                .with_context(|| a.input.display().to_string())?;
+            if skipped.total() > 0 {
+                eprintln!(
+                    "{}: left out {} CAN FD, {} remote and {} extended frames with an ID of 0x7FF or less",
+                    a.input.display(),
+                    skipped.fd,
+                    skipped.remote,
+                    skipped.extended_low_id
+                );
+            }
             candump::frames_to_mcap(&frames, &a.input.display().to_string(), &a.output)
                 .with_context(|| format!("writing {}", a.output.display()))?;
             eprintln!(

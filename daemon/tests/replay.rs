@@ -249,7 +249,7 @@ fn candump_logs_convert_both_ways_and_a_bus_log_replays() {
     let path = record(dir.path(), 100);
     let log = LogFile::read_path(&path).unwrap();
     let text = candump::mcap_to_candump(&log, "vcan0").unwrap();
-    let frames = candump::parse_log(&text).unwrap();
+    let frames = candump::parse_log(&text, false).unwrap().0;
     let n_rx = log.topic(topic::CAN_RX).count();
     let n_tx = log.topic(topic::CAN_TX).count();
     assert_eq!(frames.len(), n_rx + n_tx);
@@ -290,7 +290,7 @@ fn candump_logs_convert_both_ways_and_a_bus_log_replays() {
 fn a_real_candump_log_converts_and_replays() {
     let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/step2.candump.log");
     let text = std::fs::read_to_string(&fixture).unwrap();
-    let frames = candump::parse_log(&text).unwrap();
+    let frames = candump::parse_log(&text, false).unwrap().0;
     assert!(frames.len() > 1000);
     let dir = tempfile::tempdir().unwrap();
     let bus = dir.path().join("bus.mcap");

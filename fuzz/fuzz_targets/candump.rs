@@ -5,7 +5,7 @@ use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
     if let Ok(text) = std::str::from_utf8(data) {
-        if let Ok(frames) = felbrake::candump::parse_log(text) {
+        if let Ok((frames, _)) = felbrake::candump::parse_log(text, true) {
             for f in frames {
                 let line = felbrake::candump::format_line(f.t_ns, &f.iface, &f.frame);
                 // What parses prints back to a line that parses to the same frame.
