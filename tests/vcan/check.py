@@ -243,11 +243,15 @@ def check_replay_to_bus(name, d):
     check(same, f"{name}: the frames on the bus are the logged ones, in order")
     if not played or not logged:
         return
-    # Timing: every frame's offset from the first as logged. The VM is
-    # emulated in software and stalls now and then for tens of ms, so the
-    # median must be within 2 ms and the 99th percentile within 20 ms.
-    t0p, t0l = played[0][0], logged[0]["t_mono_ns"] / 1e9
-    errs = sorted(abs((p[0] - t0p) - (l["t_mono_ns"] / 1e9 - t0l)) for p, l in zip(played, logged))
+    # Timing: every frame's time on the bus against its logged time, less
+    # the median of that difference (the one offset the whole replay may
+    # have: a stall of the software-emulated VM before or at the first frame
+    # shifts everything after it, but the pacing keeps the intervals). The
+    # VM stalls now and then for tens of ms, so the median must be within
+    # 2 ms and the 99th percentile within 20 ms.
+    offsets = sorted(p[0] - l["t_mono_ns"] / 1e9 for p, l in zip(played, logged))
+    mid = offsets[len(offsets) // 2]
+    errs = sorted(abs(o - mid) for o in offsets)
     p50, p99 = errs[len(errs) // 2], errs[int(len(errs) * 0.99)]
     check(p50 <= 0.002, f"{name}: timing error p50 {p50 * 1e3:.2f} ms within 2 ms")
     check(p99 <= 0.020, f"{name}: timing error p99 {p99 * 1e3:.2f} ms within 20 ms")
