@@ -208,7 +208,7 @@ impl Default for ControllerConfig {
             learning: true,
             i_max_a: 2.0,
             slew_a_per_s: 8.0,
-            a_max_mps2: 0.2 * G_MPS2,
+            a_max_mps2: 1.96, // 0.2 G, as the example configuration writes it
             a_emergency_mps2: 0.5 * G_MPS2,
             stop_gap_m: 3.0,
             plan_range_m: 60.0,

@@ -1,8 +1,11 @@
 //! The controller as a node on the CAN bus: frames in, frames out.
 //!
 //! Every received frame goes through [`ControlNode::on_frame`], which checks
-//! it (length, E2E checksum and counter, ranges) and keeps the newest valid
-//! one per message. Once per control period [`ControlNode::cycle`] turns the
+//! it (length, E2E checksum and counter, ranges; for WHEEL_SPEEDS also
+//! whether the values can be the car's, since about 1 in 256 random
+//! payloads pass CRC-8) and keeps the newest valid one per message. A
+//! LEAD_OBJECT is paired with the wheel speed current when it arrived, so
+//! that the lead's speed is judged at the radar's own time. Once per control period [`ControlNode::cycle`] turns the
 //! fresh ones into [`Inputs`] (a message with no valid frame within its
 //! timeout counts as absent), steps the [`Controller`] and encodes
 //! `BRAKE_CMD` and `BRAKE_CTRL_STATUS`. The daemon calls this with frames

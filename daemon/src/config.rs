@@ -363,6 +363,13 @@ mod tests {
         assert_eq!(cfg, again);
         assert!((cfg.control_loop.period_ms - 100.0).abs() < 1e-12);
         assert_eq!(cfg.control_loop.priority, 80);
+        // It documents the defaults exactly, to the last bit: a log of the
+        // defaults replays with the documented file (1.96 against 0.2 G's
+        // 1.9600000000000002 diverged at cycle 2).
+        assert_eq!(
+            toml::to_string(&cfg).unwrap(),
+            toml::to_string(&Config::default()).unwrap()
+        );
     }
 
     #[test]
