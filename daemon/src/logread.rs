@@ -31,6 +31,16 @@ pub enum LogReadError {
     /// An MCAP file broken before its first message.
     #[error("unreadable MCAP file: {0}")]
     Broken(String),
+    /// A whole record of the file is damaged (its CRC, its compression or
+    /// its contents), or a complete file's records do not add up: not a
+    /// log cut short by a crash, whose last record is merely incomplete.
+    #[error("damaged MCAP file at byte {offset}: {reason}; what follows is not read")]
+    Damaged {
+        /// Where the damaged record starts, bytes from the file's start.
+        offset: usize,
+        /// What is wrong.
+        reason: String,
+    },
 }
 
 /// A channel with its schema.
@@ -147,7 +157,11 @@ impl<'a> Body<'a> {
 
 /// Splits `buf` into records; returns them and, when the buffer ends in
 /// the middle of one, why.
-fn records(buf: &[u8]) -> (Vec<(u8, &[u8])>, Option<String>) {
+/// One record: its opcode, its body and its offset in the buffer read.
+type Record<'a> = (u8, &'a [u8], usize);
+
+/// The records of `buf`, and what cut the list short, if anything did.
+fn records(buf: &[u8]) -> (Vec<Record<'_>>, Option<String>) {
     let mut out = Vec::new();
     let mut rest = buf;
     let mut at = 0usize;
@@ -169,7 +183,7 @@ fn records(buf: &[u8]) -> (Vec<(u8, &[u8])>, Option<String>) {
             );
         }
         let len = len as usize;
-        out.push((opcode, &rest[9..9 + len]));
+        out.push((opcode, &rest[9..9 + len], at));
         rest = &rest[9 + len..];
         at += 9 + len;
     }
@@ -222,10 +236,31 @@ impl LogFile {
         }
         let mut out = Self::default();
         let mut schemas: BTreeMap<u16, (String, String, Vec<u8>)> = BTreeMap::new();
-        let (recs, cut) = records(&bytes[MAGIC.len()..]);
+        // A file that ends with the magic was finished: its records fill
+        // what lies between the two magics, and a list cut short there is
+        // damage (a length field hit), not a crash.
+        let finished = bytes.len() >= 2 * MAGIC.len() && bytes.ends_with(MAGIC);
+        let end = if finished {
+            bytes.len() - MAGIC.len()
+        } else {
+            bytes.len()
+        };
+        let (recs, cut) = records(&bytes[MAGIC.len()..end]);
+        if let Some(c) = &cut
+            && finished
+        {
+            return Err(LogReadError::Damaged {
+                offset: MAGIC.len() + recs.last().map_or(0, |r| r.2 + 9 + r.1.len()),
+                reason: format!("a finished file whose records do not add up ({c})"),
+            });
+        }
         let mut ended = false;
         let mut trouble = None;
-        'outer: for (opcode, body) in recs {
+        for (opcode, body, at) in recs {
+            let damaged = |reason: String| LogReadError::Damaged {
+                offset: MAGIC.len() + at,
+                reason,
+            };
             match opcode {
                 op::CHUNK => {
                     let inner = (|| {
@@ -243,24 +278,17 @@ impl LogFile {
                         }
                         Ok(raw)
                     })();
-                    match inner {
-                        Ok(raw) => {
-                            let (inner_recs, inner_cut) = records(&raw);
-                            if let Some(c) = inner_cut {
-                                trouble = Some(format!("inside a chunk, {c}"));
-                                break 'outer;
-                            }
-                            for (o, b) in inner_recs {
-                                if let Err(e) = out.record(o, b, &mut schemas) {
-                                    trouble = Some(e);
-                                    break 'outer;
-                                }
-                            }
-                        }
-                        Err(e) => {
-                            trouble = Some(e);
-                            break 'outer;
-                        }
+                    // A chunk is written whole: one that is here complete
+                    // but does not check or parse was damaged after it was
+                    // written. That is an error, not a log that ends early.
+                    let raw = inner.map_err(damaged)?;
+                    let (inner_recs, inner_cut) = records(&raw);
+                    if let Some(c) = inner_cut {
+                        return Err(damaged(format!("inside a chunk, {c}")));
+                    }
+                    for (o, b, _) in inner_recs {
+                        out.record(o, b, &mut schemas)
+                            .map_err(|e| damaged(format!("inside a chunk, {e}")))?;
                     }
                 }
                 op::DATA_END | op::FOOTER => {

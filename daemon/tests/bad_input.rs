@@ -51,6 +51,68 @@ fn a_real_log() -> Vec<u8> {
     .clone()
 }
 
+/// The offsets of the top-level chunk records of an MCAP file.
+fn chunk_offsets(bytes: &[u8]) -> Vec<(usize, usize)> {
+    let (mut at, mut out) = (8usize, Vec::new());
+    while at + 9 <= bytes.len() - 8 {
+        let len = u64::from_le_bytes(bytes[at + 1..at + 9].try_into().unwrap()) as usize;
+        if bytes[at] == 0x06 {
+            out.push((at, len));
+        }
+        at += 9 + len;
+    }
+    out
+}
+
+#[test]
+fn a_damaged_chunk_is_an_error_with_its_offset_not_a_short_log() {
+    let good = a_real_log();
+    let chunks = chunk_offsets(&good);
+    assert!(!chunks.is_empty());
+    // One bit flipped in the middle of the first chunk's data, with more
+    // records after it.
+    let (at, len) = chunks[0];
+    let mut bad = good.clone();
+    bad[at + 9 + len / 2] ^= 0x10;
+    match LogFile::read(&bad) {
+        Err(felbrake::logread::LogReadError::Damaged { offset, .. }) => assert_eq!(offset, at),
+        other => panic!("{other:?}"),
+    }
+    // Its length field hit: the finished file no longer adds up.
+    let mut bad = good.clone();
+    bad[at + 1] ^= 0x01;
+    assert!(matches!(
+        LogFile::read(&bad),
+        Err(felbrake::logread::LogReadError::Damaged { .. })
+    ));
+    // Cut short in a chunk, as a crash leaves it: not damage; read up to
+    // the last whole chunk, or broken before the first message.
+    let (last_at, last_len) = *chunks.last().unwrap();
+    match LogFile::read(&good[..last_at + 9 + last_len / 2]) {
+        Ok(log) => assert!(log.truncated.is_some() && chunks.len() > 1),
+        Err(e) => assert!(
+            matches!(e, felbrake::logread::LogReadError::Broken(_)) && chunks.len() == 1,
+            "{e:?}"
+        ),
+    }
+    // And the replay says so and fails.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("bad.mcap");
+    let mut bad = good.clone();
+    bad[at + 9 + len / 2] ^= 0x10;
+    std::fs::write(&path, &bad).unwrap();
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_felbrake"))
+        .args(["replay", path.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains(&format!("damaged MCAP file at byte {at}")),
+        "{err}"
+    );
+}
+
 #[test]
 fn inputs_the_fuzzer_found_are_read_without_panic_or_huge_allocations() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/fuzz");
