@@ -139,7 +139,12 @@ impl BrakeModel {
 
     /// The deceleration a steady current gives, m/s^2.
     pub fn decel_mps2(&self, i_a: f64) -> f64 {
-        self.theta[0] * self.pressure_mpa(i_a) + self.theta[1]
+        self.decel_at_mpa(self.pressure_mpa(i_a))
+    }
+
+    /// The deceleration a brake pressure gives, m/s^2.
+    pub fn decel_at_mpa(&self, p_mpa: f64) -> f64 {
+        self.theta[0] * p_mpa + self.theta[1]
     }
 
     /// The current that gives deceleration `decel_mps2`, A (the threshold

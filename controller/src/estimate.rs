@@ -14,8 +14,9 @@
 //! jerk times the skew (0.4 m/s^2 for a pressure rising 5 MPa in 0.5 s at
 //! 40 ms). That error moves the lead's stop point closer the harder the car
 //! brakes: a positive feedback through the estimate, which behind braking
-//! leads swung the pressure between 0.1 and 5 MPa. Below the cut-off the own speed is `v_lead - v_rel` (for a
-//! stopped lead, `-v_rel`), so the loop stays closed down to rest.
+//! leads swung the pressure between 0.1 and 5 MPa. Below the cut-off the
+//! own speed is `v_lead - v_rel` (for a stopped lead, `-v_rel`), so the
+//! loop stays closed down to rest.
 //!
 //! The lead's stop point, seen from our bumper, is `d + v_lead^2 / 2 a_lead`
 //! while it brakes (just `d` once it has stopped); it is where the stop is

@@ -5,8 +5,9 @@
 //! whether the values can be the car's, since about 1 in 256 random
 //! payloads pass CRC-8) and keeps the newest valid one per message. A
 //! LEAD_OBJECT is paired with the wheel speed current when it arrived, so
-//! that the lead's speed is judged at the radar's own time. Once per control period [`ControlNode::cycle`] turns the
-//! fresh ones into [`Inputs`] (a message with no valid frame within its
+//! that the lead's speed is judged at the radar's own time. Once per
+//! control period [`ControlNode::cycle`] turns the fresh ones into
+//! [`Inputs`] (a message with no valid frame within its
 //! timeout counts as absent), steps the [`Controller`] and encodes
 //! `BRAKE_CMD` and `BRAKE_CTRL_STATUS`. The daemon calls this with frames
 //! from a socket and the monotonic clock; the lockstep simulation and replay
@@ -308,6 +309,8 @@ impl ControlNode {
             LeadObject::ID => {
                 let v = self.lead.on_frame(data, f.t_ns);
                 if v == Verdict::Accepted {
+                    // Averaged as the controller averages the cycle's
+                    // wheel speeds (in m/s), so that the two agree exactly.
                     self.lead_wheel_mps = self
                         .wheel
                         .peek(f.t_ns)

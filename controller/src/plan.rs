@@ -106,14 +106,6 @@ impl Shape {
             Shape::FromState(_) => 0.0,
         }
     }
-    /// The largest jerk on the way, m/s^3 (the paper's pattern:
-    /// `1.5 A_max / T1`, at the middle of each ramp).
-    pub fn peak_jerk_mps3(&self) -> f64 {
-        match self {
-            Shape::MinJerk(p) => 1.5 * p.a_max_mps2() / p.t1_s(),
-            Shape::FromState(s) => s.peak_jerk_mps3(),
-        }
-    }
     /// Time to rest, s.
     pub fn duration_s(&self) -> f64 {
         match self {
@@ -156,18 +148,25 @@ pub enum PlanError {
     NoSmoothStop(f64),
 }
 
-/// The deceleration a plan may use of the brake's capacity, once the stop
-/// point `r_m` is far enough to plan to at all.
-fn capacity_share(cfg: &ControllerConfig, r_m: f64, capacity_mps2: f64) -> Result<f64, PlanError> {
+/// The decelerations a plan may use, once the stop point `r_m` is far
+/// enough to plan to at all: the comfort limit and the most it may be
+/// raised to, both within the brake's capacity share.
+fn decel_limits(
+    cfg: &ControllerConfig,
+    r_m: f64,
+    capacity_mps2: f64,
+) -> Result<(f64, f64), PlanError> {
     // NaN counts as too close.
     if r_m.partial_cmp(&cfg.plan_min_m).is_none_or(|o| o.is_lt()) {
         return Err(PlanError::TooClose(r_m));
     }
-    Ok(if capacity_mps2.is_finite() {
+    let cap = if capacity_mps2.is_finite() {
         cfg.a_capacity_share * capacity_mps2
     } else {
         f64::INFINITY
-    })
+    };
+    let comfort = cfg.a_max_mps2.min(cap);
+    Ok((comfort, cfg.a_emergency_mps2.min(cap).max(comfort)))
 }
 
 impl Plan {
@@ -179,8 +178,7 @@ impl Plan {
         r_m: f64,
         capacity_mps2: f64,
     ) -> Result<Self, PlanError> {
-        let cap = capacity_share(cfg, r_m, capacity_mps2)?;
-        let a_cfg = cfg.a_max_mps2.min(cap);
+        let (a_cfg, a_limit) = decel_limits(cfg, r_m, capacity_mps2)?;
         let plan = |pattern, short| Plan {
             pattern: Shape::MinJerk(pattern),
             t_s: 0.0,
@@ -194,7 +192,6 @@ impl Plan {
             Err(PatternError::Infeasible {
                 a_required_mps2, ..
             }) => {
-                let a_limit = cfg.a_emergency_mps2.min(cap).max(a_cfg);
                 let (a, l, short) = if a_required_mps2 <= a_limit {
                     (a_required_mps2, r_m, false)
                 } else {
@@ -235,8 +232,7 @@ impl Plan {
         r_m: f64,
         capacity_mps2: f64,
     ) -> Result<Self, PlanError> {
-        let cap = capacity_share(cfg, r_m, capacity_mps2)?;
-        let a_limit = cfg.a_emergency_mps2.min(cap).max(cfg.a_max_mps2.min(cap));
+        let (_, a_limit) = decel_limits(cfg, r_m, capacity_mps2)?;
         let seg = Segment::new(v_mps, decel_mps2, r_m)
             .filter(|s| s.peak_decel_mps2() <= a_limit)
             .ok_or(PlanError::NoSmoothStop(a_limit))?;

@@ -704,7 +704,7 @@ impl Controller {
             let cap = out.gap.capacity_mps2;
             let new = if plan.short {
                 let decel = match self.p_prev_mpa {
-                    Some(p) => self.brake.decel_per_mpa() * p + self.brake.decel_off_mps2(),
+                    Some(p) => self.brake.decel_at_mpa(p),
                     None => self.brake.decel_mps2(self.i_prev_a),
                 };
                 Plan::from_state(&self.cfg, est.v_mps, decel, r, cap)

@@ -166,8 +166,6 @@ pub struct VehicleEcu {
     /// The current applied when the newest command arrived, where its ramp
     /// starts, A.
     ramp_from_a: f64,
-    /// The current applied in the last step, A.
-    i_applied_a: f64,
     cmd_expired: bool,
     timeouts: u64,
     lead_x_m: f64,
@@ -196,7 +194,6 @@ impl VehicleEcu {
             rx_cmd: Receiver::new(sc.ecu.max_delta_counter),
             cmd: None,
             ramp_from_a: 0.0,
-            i_applied_a: 0.0,
             cmd_expired: false,
             timeouts: 0,
             lead_x_m: sc.lead.distance_m,
@@ -243,7 +240,7 @@ impl VehicleEcu {
             return;
         }
         if let Ok(acc) = self.rx_cmd.receive(f.payload()) {
-            self.ramp_from_a = self.i_applied_a;
+            self.ramp_from_a = self.truth.i_applied_a;
             self.cmd = Some((acc.message, f.t_ns));
             self.cmd_expired = false;
         }
@@ -312,7 +309,6 @@ impl VehicleEcu {
             .fold(1.0, f64::min);
         self.actuator.set_efficiency(efficiency);
         let i = self.applied_current_a();
-        self.i_applied_a = i;
         let p = self.actuator.step(i, dt);
         self.forces = self.vehicle.step(p, dt);
         // The lead vehicle, braking to a stop if it was moving.
