@@ -399,6 +399,16 @@ impl State {
                     *t,
                     &WeightsJson::new(*t, *reason, *updates, params),
                 );
+                // The starting weights make a log replayable: their chunk is
+                // finished at once, so that a kill in the first flush interval
+                // (the watchdog on a loop stopped at start) still leaves a log
+                // that replays as far as it goes.
+                if *reason == WeightsReason::Start
+                    && let Some(f) = self.file.as_mut()
+                    && let Err(e) = f.flush()
+                {
+                    self.failed(&e);
+                }
                 if *reason == WeightsReason::Changed
                     && let Some(p) = &self.o.weights_path
                     && let Err(e) =

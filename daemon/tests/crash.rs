@@ -10,7 +10,7 @@ use std::process::{Command, Stdio};
 use std::time::Duration;
 
 use felbrake::logread::LogFile;
-use felbrake::record::{CycleJson, topic};
+use felbrake::record::{CycleJson, WeightsJson, WeightsReason, topic};
 
 const FELBRAKE: &str = env!("CARGO_BIN_EXE_felbrake");
 
@@ -29,6 +29,24 @@ fn config(dir: &Path) -> std::path::PathBuf {
     p
 }
 
+/// `felbrake run --sim step2 --realtime`, its stderr piped.
+fn spawn_realtime_step2(cfg: &Path, prefix: &str) -> std::process::Child {
+    Command::new(FELBRAKE)
+        .args([
+            "run",
+            "-c",
+            cfg.to_str().unwrap(),
+            "--sim",
+            "step2",
+            "--realtime",
+        ])
+        .args(["--log-prefix", prefix])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
 #[test]
 fn kill_9_at_random_moments_leaves_readable_logs_and_whole_weights() {
     let dir = tempfile::tempdir().unwrap();
@@ -44,21 +62,7 @@ fn kill_9_at_random_moments_leaves_readable_logs_and_whole_weights() {
         x ^= x << 17;
         let ms = 300 + x % 2700;
         let prefix = format!("run{run}");
-        let mut child = Command::new(FELBRAKE)
-            .args([
-                "run",
-                "-c",
-                cfg.to_str().unwrap(),
-                "--sim",
-                "step2",
-                "--realtime",
-                "--log-prefix",
-                &prefix,
-            ])
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
+        let mut child = spawn_realtime_step2(&cfg, &prefix);
         std::thread::sleep(Duration::from_millis(ms));
         child.kill().unwrap(); // SIGKILL
         let out = child.wait_with_output().unwrap();
@@ -181,5 +185,43 @@ fn a_full_disk_degrades_logging_not_the_loop_and_logging_recovers() {
         !cycles.is_empty() && cycles.last().unwrap().cycle == 299,
         "{}",
         cycles.len()
+    );
+}
+
+#[test]
+fn a_kill_before_the_first_flush_leaves_a_felbrake_log_with_its_starting_weights() {
+    // The watchdog on a loop stopped right after start: killed long before
+    // the first flush interval ends. What the cycles were is lost (at most
+    // log.flush_interval_ms of them, as documented), but the file is a
+    // felbrake log: its configuration and the weights it started from.
+    let dir = tempfile::tempdir().unwrap();
+    let text = format!(
+        "[loop]\nallow_non_realtime = true\n[log]\ndir = {:?}\nflush_interval_ms = 600000\n\
+         sync_interval_ms = 600000\n[paths]\nweights = {:?}\n",
+        dir.path().join("log"),
+        dir.path().join("weights.json")
+    );
+    let cfg = dir.path().join("felbrake.toml");
+    std::fs::write(&cfg, text).unwrap();
+    let mut child = spawn_realtime_step2(&cfg, "early");
+    std::thread::sleep(Duration::from_millis(800));
+    child.kill().unwrap(); // SIGKILL
+    child.wait().unwrap();
+    let logs: Vec<_> = std::fs::read_dir(dir.path().join("log"))
+        .unwrap()
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .collect();
+    assert_eq!(logs.len(), 1, "{logs:?}");
+    let log = LogFile::read_path(&logs[0]).unwrap();
+    assert!(log.truncated.is_some(), "killed, so unfinished");
+    assert!(log.metadata_of("felbrake.config").is_some());
+    let weights: Vec<WeightsJson> = log.parsed(topic::WEIGHTS).unwrap();
+    assert!(
+        weights
+            .first()
+            .is_some_and(|w| w.reason == WeightsReason::Start),
+        "the starting weights are in the file at once: {} weights records",
+        weights.len()
     );
 }
