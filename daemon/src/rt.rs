@@ -10,7 +10,7 @@ use thread_priority::{
 /// How to grant the privileges, for the error messages.
 pub const HOW_TO_GRANT: &str = "run felbrake under the shipped systemd unit (systemd/felbrake.service: \
     LimitRTPRIO=99, LimitMEMLOCK=infinity, AmbientCapabilities=CAP_SYS_NICE CAP_IPC_LOCK), or give the \
-    binary the capabilities (setcap cap_sys_nice,cap_ipc_lock+ep /usr/local/bin/felbrake), or raise the \
+    binary the capabilities (setcap cap_sys_nice,cap_ipc_lock+ep /usr/bin/felbrake), or raise the \
     limits for its user (/etc/security/limits.conf: `felbrake - rtprio 99` and `felbrake - memlock unlimited`); \
     to run without real time, set loop.allow_non_realtime = true";
 
