@@ -3,11 +3,18 @@
 //! BRAKE_CMD and BRAKE_CTRL_STATUS, and hands a record of everything to the
 //! logger through a preallocated ring; nothing here allocates, blocks on
 //! anything but the non-blocking socket, or takes a lock.
+//!
+//! A frame that meets a full transmit queue (ENOBUFS from the interface's
+//! queue, EAGAIN from the socket's) is sent again within its cycle: a CAN
+//! frame takes about 0.25 ms at 500 kbit/s, so a queue full of other
+//! nodes' traffic clears within a few. [`SEND_RETRIES`] times at most,
+//! [`SEND_RETRY_PAUSE_NS`] apart, never past the first half of the period:
+//! at most 2 ms per frame, and the deadline is kept.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 
-use can_defs::{CtrlState, FaultCode};
+use can_defs::{CtrlState, FaultCode, Frame};
 use controller::network::N_PARAMS;
 use controller::{ControlNode, RxCounters, Verdict};
 
@@ -114,8 +121,10 @@ pub struct LoopReport {
     pub period: Percentiles,
     /// Log records dropped because the logger fell behind.
     pub log_dropped: u64,
-    /// Frames that could not be sent.
+    /// Frames that could not be sent, retries included.
     pub send_failures: u64,
+    /// Sends repeated because the transmit queue was full.
+    pub send_retries: u64,
     /// Receive counts per message.
     pub rx: RxCounters,
     /// CAN error frames received.
@@ -124,6 +133,40 @@ pub struct LoopReport {
     pub final_state: CtrlState,
     /// Why it stopped.
     pub stopped_by_signal: bool,
+}
+
+/// Sends of one frame after the first, when the transmit queue is full.
+pub const SEND_RETRIES: u32 = 4;
+/// Pause before each of them, ns.
+pub const SEND_RETRY_PAUSE_NS: u64 = 500_000;
+
+/// A full queue, which drains by itself; anything else is not retried.
+fn is_congestion(errno: i32) -> bool {
+    errno == libc::ENOBUFS || errno == libc::EAGAIN
+}
+
+/// Sends `f`, retrying a full queue while the clock is before `until_ns`:
+/// the result, and the retries it took.
+fn send_retrying<B: CanBus, C: Clock>(
+    bus: &mut B,
+    clock: &mut C,
+    f: &Frame,
+    until_ns: u64,
+) -> (Result<(), i32>, u32) {
+    let mut retries = 0;
+    loop {
+        match bus.send(f) {
+            Err(errno) if is_congestion(errno) && retries < SEND_RETRIES => {
+                let at = clock.now_ns() + SEND_RETRY_PAUSE_NS;
+                if at > until_ns {
+                    return (Err(errno), retries);
+                }
+                clock.sleep_until(at);
+                retries += 1;
+            }
+            r => return (r, retries),
+        }
+    }
 }
 
 fn rx_slot(id: u32) -> Option<usize> {
@@ -143,8 +186,8 @@ pub fn run_loop<B: CanBus, C: Clock>(
     let mut latency = Histogram::new();
     let mut compute = Histogram::new();
     let mut period_h = Histogram::new();
-    let (mut overruns, mut missed_total, mut send_failures, mut error_frames) =
-        (0u64, 0u64, 0u64, 0u64);
+    let (mut overruns, mut missed_total, mut error_frames) = (0u64, 0u64, 0u64);
+    let (mut send_failures, mut send_retries) = (0u64, 0u64);
     let mut last_reject_ns = [0u64; RX_IDS.len()];
     let mut rejects = [0u64; RX_IDS.len()];
     let mut last_send_err_ns = 0u64;
@@ -205,7 +248,8 @@ pub fn run_loop<B: CanBus, C: Clock>(
         let dt_s = last_wake.map_or(period as f64 * 1e-9, |p| (wake - p) as f64 * 1e-9);
         let out = node.cycle(wake, dt_s, io_fault);
         for f in [out.cmd, out.status] {
-            let ok = bus.send(&f);
+            let (ok, retries) = send_retrying(bus, clock, &f, deadline + period / 2);
+            send_retries += u64::from(retries);
             if let Err(errno) = ok {
                 send_failures += 1;
                 if last_send_err_ns == 0 || wake - last_send_err_ns >= 1_000_000_000 {
@@ -297,6 +341,7 @@ pub fn run_loop<B: CanBus, C: Clock>(
         period: period_h.percentiles(),
         log_dropped: sink.dropped(),
         send_failures,
+        send_retries,
         rx: node.counters(),
         error_frames,
         final_state: node.controller().state(),
@@ -310,4 +355,99 @@ fn distance(a: &[f64; N_PARAMS], b: &[f64; N_PARAMS]) -> f64 {
         .map(|(x, y)| (x - y) * (x - y))
         .sum::<f64>()
         .sqrt()
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use crate::clock::SimClock;
+
+    /// A bus whose queue is full for the next `full` sends.
+    struct FullQueue {
+        full: u32,
+        errno: i32,
+        sent: u32,
+    }
+
+    impl CanBus for FullQueue {
+        fn recv(&mut self, _now_ns: u64, _wall_ns: u64) -> Recv {
+            Recv::Empty
+        }
+        fn send(&mut self, _f: &Frame) -> Result<(), i32> {
+            if self.full > 0 {
+                self.full -= 1;
+                Err(self.errno)
+            } else {
+                self.sent += 1;
+                Ok(())
+            }
+        }
+        fn fault(&self) -> Option<FaultCode> {
+            None
+        }
+    }
+
+    fn frame() -> Frame {
+        Frame::new(0x220, &[0; 8], 0)
+    }
+
+    #[test]
+    fn a_full_queue_is_retried_within_the_cycle() {
+        let mut clock = SimClock::new();
+        let mut bus = FullQueue {
+            full: 2,
+            errno: libc::ENOBUFS,
+            sent: 0,
+        };
+        let t0 = clock.now_ns();
+        let (r, retries) = send_retrying(&mut bus, &mut clock, &frame(), t0 + 50_000_000);
+        assert_eq!((r, retries, bus.sent), (Ok(()), 2, 1));
+        assert_eq!(clock.now_ns() - t0, 2 * SEND_RETRY_PAUSE_NS);
+    }
+
+    #[test]
+    fn a_queue_that_stays_full_fails_after_the_last_retry() {
+        let mut clock = SimClock::new();
+        let mut bus = FullQueue {
+            full: u32::MAX,
+            errno: libc::EAGAIN,
+            sent: 0,
+        };
+        let t0 = clock.now_ns();
+        let (r, retries) = send_retrying(&mut bus, &mut clock, &frame(), t0 + 50_000_000);
+        assert_eq!((r, retries), (Err(libc::EAGAIN), SEND_RETRIES));
+        assert_eq!(
+            bus.full,
+            u32::MAX - SEND_RETRIES - 1,
+            "one send and the retries"
+        );
+    }
+
+    #[test]
+    fn retries_stop_before_the_time_they_may_take() {
+        let mut clock = SimClock::new();
+        let mut bus = FullQueue {
+            full: u32::MAX,
+            errno: libc::ENOBUFS,
+            sent: 0,
+        };
+        let t0 = clock.now_ns();
+        let until = t0 + SEND_RETRY_PAUSE_NS + SEND_RETRY_PAUSE_NS / 2;
+        let (r, retries) = send_retrying(&mut bus, &mut clock, &frame(), until);
+        assert_eq!((r, retries), (Err(libc::ENOBUFS), 1));
+        assert!(clock.now_ns() <= until);
+    }
+
+    #[test]
+    fn other_errors_are_not_retried() {
+        let mut clock = SimClock::new();
+        let mut bus = FullQueue {
+            full: 1,
+            errno: libc::ENETDOWN,
+            sent: 0,
+        };
+        let (r, retries) = send_retrying(&mut bus, &mut clock, &frame(), u64::MAX);
+        assert_eq!((r, retries, bus.sent), (Err(libc::ENETDOWN), 0, 0));
+    }
 }

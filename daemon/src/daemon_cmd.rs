@@ -244,8 +244,8 @@ fn print_report(r: &RunReport) {
     eprintln!("  compute time:    {}", c.compute);
     eprintln!("  period:          {}", c.period);
     eprintln!(
-        "  overruns {} (deadlines skipped {}), send failures {}, CAN error frames {}",
-        c.overruns, c.missed_deadlines, c.send_failures, c.error_frames
+        "  overruns {} (deadlines skipped {}), send failures {} (retries of a full queue {}), CAN error frames {}",
+        c.overruns, c.missed_deadlines, c.send_failures, c.send_retries, c.error_frames
     );
     for (name, s) in [
         ("WHEEL_SPEEDS", &c.rx.wheel_speeds),
