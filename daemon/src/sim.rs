@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use controller::{Controller, Network};
-use vplant::{Lockstep, NoObserver, Scenario, Summary, TruthRecorder};
+use vplant::{Lockstep, NoObserver, Observer, Scenario, Summary};
 
 /// Arguments of `felbrake sim`.
 #[derive(Debug, clap::Args)]
@@ -115,15 +115,41 @@ fn print_summary(out: &mut impl Write, trial: u32, s: &Summary) -> Result<()> {
     Ok(())
 }
 
-fn write_truth(path: &Path, steps: &[vplant::Truth]) -> Result<()> {
-    let f = std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
-    let mut w = std::io::BufWriter::new(f);
-    writeln!(w, "{}", vplant::Truth::CSV_HEADER)?;
-    for t in steps {
-        writeln!(w, "{}", t.csv_row())?;
+/// Writes the ground truth of every plant step as CSV while the trial
+/// runs: memory stays at the writer's buffer however long the scenario.
+struct TruthCsv {
+    w: std::io::BufWriter<std::fs::File>,
+    error: Option<std::io::Error>,
+}
+
+impl TruthCsv {
+    fn create(path: &Path) -> Result<Self> {
+        let f =
+            std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+        let mut w = std::io::BufWriter::with_capacity(64 * 1024, f);
+        writeln!(w, "{}", vplant::Truth::CSV_HEADER)?;
+        Ok(Self { w, error: None })
     }
-    w.flush()?;
-    Ok(())
+
+    /// The first write error, if any, else the flushed file.
+    fn finish(mut self, path: &Path) -> Result<()> {
+        if let Some(e) = self.error.take() {
+            return Err(e).with_context(|| format!("writing {}", path.display()));
+        }
+        self.w
+            .flush()
+            .with_context(|| format!("writing {}", path.display()))
+    }
+}
+
+impl Observer for TruthCsv {
+    fn on_step(&mut self, truth: &vplant::Truth) {
+        if self.error.is_none()
+            && let Err(e) = writeln!(self.w, "{}", truth.csv_row())
+        {
+            self.error = Some(e);
+        }
+    }
 }
 
 /// The last trial again, through the daemon's loop on the in-process bus,
@@ -196,15 +222,14 @@ pub fn run(a: &SimArgs) -> Result<()> {
             Some(ms) => anyhow::bail!("--first-cycle-ms must be a time of at least 0, got {ms}"),
             None => Lockstep::new(&sc, ctrl),
         };
-        let summary = if k == trials && a.truth.is_some() {
-            let mut rec = TruthRecorder::default();
-            let s = sim.run(&mut rec);
-            if let Some(p) = &a.truth {
-                write_truth(p, &rec.steps)?;
+        let summary = match &a.truth {
+            Some(p) if k == trials => {
+                let mut csv = TruthCsv::create(p)?;
+                let s = sim.run(&mut csv);
+                csv.finish(p)?;
+                s
             }
-            s
-        } else {
-            sim.run(&mut NoObserver)
+            _ => sim.run(&mut NoObserver),
         };
         if a.json {
             writeln!(out, "{}", serde_json::to_string(&summary)?)?;

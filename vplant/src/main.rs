@@ -108,7 +108,21 @@ async fn main() -> Result<()> {
     })?;
     let mut ecu = VehicleEcu::new(&sc);
     let mut metrics = MotionMetrics::new(ecu.step_ns());
-    let mut truth: Vec<Truth> = Vec::new();
+    // The ground truth streams to its file (memory stays at the buffer's
+    // 64 KiB however long the run); created now, so that a bad path fails
+    // before the car starts.
+    let mut truth = match &args.truth {
+        Some(p) => {
+            let f =
+                std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?;
+            let mut w = std::io::BufWriter::with_capacity(64 * 1024, f);
+            writeln!(w, "{}", Truth::CSV_HEADER)
+                .with_context(|| format!("writing {}", p.display()))?;
+            Some(w)
+        }
+        None => None,
+    };
+    let mut truth_error: Option<std::io::Error> = None;
     let mut outbox = Vec::with_capacity(8);
     let (mut sent, mut send_errors, mut receive_errors) = (0u64, 0u64, 0u64);
     let mut braked = false;
@@ -130,8 +144,11 @@ async fn main() -> Result<()> {
                     let t = ecu.truth();
                     braked |= t.i_applied_a > 0.0;
                     metrics.observe(&t, braked);
-                    if args.truth.is_some() {
-                        truth.push(t);
+                    if let Some(w) = truth.as_mut()
+                        && truth_error.is_none()
+                        && let Err(e) = writeln!(w, "{}", t.csv_row())
+                    {
+                        truth_error = Some(e);
                     }
                     steps += 1;
                 }
@@ -218,14 +235,12 @@ async fn main() -> Result<()> {
         std::fs::write(p, serde_json::to_string_pretty(&s)?)
             .with_context(|| format!("writing {}", p.display()))?;
     }
-    if let Some(p) = &args.truth {
-        let f = std::fs::File::create(p).with_context(|| format!("creating {}", p.display()))?;
-        let mut w = std::io::BufWriter::new(f);
-        writeln!(w, "{}", Truth::CSV_HEADER)?;
-        for t in &truth {
-            writeln!(w, "{}", t.csv_row())?;
-        }
-        w.flush()?;
+    if let (Some(p), Some(mut w)) = (&args.truth, truth) {
+        let r = match truth_error {
+            Some(e) => Err(e),
+            None => w.flush(),
+        };
+        r.with_context(|| format!("writing {}", p.display()))?;
     }
     Ok(())
 }
