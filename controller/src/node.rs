@@ -180,6 +180,10 @@ pub struct ControlNode {
     pressure: Track<BrakePressure>,
     driver: Track<DriverInput>,
     lead_wheel_mps: Option<f64>,
+    /// The last lead report that did not continue the accepted ones: a
+    /// new object is believed once a second report continues it; a random
+    /// payload that passed CRC-8 is not followed by one that continues it.
+    lead_candidate: Option<(LeadObject, u64)>,
     /// A frame of an input message was rejected since the last cycle.
     rejected_since_cycle: bool,
     ignored: u64,
@@ -225,6 +229,38 @@ fn wheels_plausible(m: &WheelSpeeds, prev: Option<(WheelSpeeds, u64)>, t_ns: u64
     (mean(w) - mean(p.all_kph())).abs() <= WHEEL_RATE_KPH_PER_S * dt_s + WHEEL_RATE_MARGIN_KPH
 }
 
+/// A lead object's distance may differ from the one its previous report
+/// predicts (d + v_rel dt) by this much, m: radar noise (a few cm here, a
+/// few dm on a real radar) and the 0.01 m quantum, with margin.
+const LEAD_DIST_TOL_M: f64 = 1.0;
+/// Its relative speed may differ from the previous report's by this much,
+/// m/s, plus `LEAD_REL_ACCEL_MPS2` per second since.
+const LEAD_REL_SPEED_TOL_MPS: f64 = 1.0;
+/// The largest relative acceleration, m/s^2: both cars braking or
+/// accelerating as hard as tyres allow, in opposite senses.
+const LEAD_REL_ACCEL_MPS2: f64 = 2.0 * crate::G_MPS2;
+/// A vehicle ahead reverses at most this fast, m/s: own speed plus the
+/// relative speed below -LEAD_REVERSE_MPS is no vehicle the radar sees.
+const LEAD_REVERSE_MPS: f64 = 3.0;
+
+/// Whether a lead report can follow `prev` (both with an object): the
+/// distance moved at the relative speed, and that speed changed at a
+/// physical rate. A new object (a cut-in) breaks this once.
+fn lead_continues(m: &LeadObject, prev: &LeadObject, dt_s: f64) -> bool {
+    let v_mean = 0.5 * (m.rel_speed_mps() + prev.rel_speed_mps());
+    let predicted_m = prev.distance_m() + v_mean * dt_s;
+    (m.distance_m() - predicted_m).abs()
+        <= LEAD_DIST_TOL_M + 0.5 * LEAD_REL_ACCEL_MPS2 * dt_s * dt_s
+        && (m.rel_speed_mps() - prev.rel_speed_mps()).abs()
+            <= LEAD_REL_SPEED_TOL_MPS + LEAD_REL_ACCEL_MPS2 * dt_s
+}
+
+/// Whether the lead's own speed (own speed plus relative speed) is one a
+/// vehicle ahead can have.
+fn lead_speed_plausible(m: &LeadObject, own_mps: Option<f64>) -> bool {
+    own_mps.is_none_or(|v| v + m.rel_speed_mps() >= -LEAD_REVERSE_MPS)
+}
+
 fn kph_to_mps(v: f64) -> f64 {
     v / 3.6
 }
@@ -241,6 +277,7 @@ impl ControlNode {
             pressure: Track::new(cfg.timeout_brake_pressure_ms, d),
             driver: Track::new(cfg.timeout_driver_input_ms, d),
             lead_wheel_mps: None,
+            lead_candidate: None,
             rejected_since_cycle: false,
             ignored: 0,
             tx_cmd: Sender::new(),
@@ -307,15 +344,25 @@ impl ControlNode {
                 v
             }
             LeadObject::ID => {
+                let before = self.lead.newest;
                 let v = self.lead.on_frame(data, f.t_ns);
-                if v == Verdict::Accepted {
-                    // Averaged as the controller averages the cycle's
-                    // wheel speeds (in m/s), so that the two agree exactly.
-                    self.lead_wheel_mps = self
-                        .wheel
-                        .peek(f.t_ns)
-                        .map(|w| w.all_kph().iter().map(|v| kph_to_mps(*v)).sum::<f64>() / 4.0);
+                if v != Verdict::Accepted {
+                    return v;
                 }
+                // Averaged as the controller averages the cycle's wheel
+                // speeds (in m/s), so that the two agree exactly.
+                let own_mps = self
+                    .wheel
+                    .peek(f.t_ns)
+                    .map(|w| w.all_kph().iter().map(|v| kph_to_mps(*v)).sum::<f64>() / 4.0);
+                if let Some((m, _)) = self.lead.newest
+                    && !self.lead_plausible(&m, before, own_mps, f.t_ns)
+                {
+                    self.lead.newest = before;
+                    self.lead.rx.reject_implausible();
+                    return Verdict::Rejected(RxKind::Implausible);
+                }
+                self.lead_wheel_mps = own_mps;
                 v
             }
             BrakePressure::ID => self.pressure.on_frame(data, f.t_ns),
@@ -324,6 +371,40 @@ impl ControlNode {
                 self.ignored = self.ignored.saturating_add(1);
                 Verdict::Ignored
             }
+        }
+    }
+
+    /// Whether a lead report that passed E2E is plausible: a speed a
+    /// vehicle ahead can have, and continuing `before` (the last accepted,
+    /// within its timeout) or the candidate. A report with no object is.
+    /// Keeps the candidate.
+    fn lead_plausible(
+        &mut self,
+        m: &LeadObject,
+        before: Option<(LeadObject, u64)>,
+        own_mps: Option<f64>,
+        t_ns: u64,
+    ) -> bool {
+        if !m.valid() {
+            return true;
+        }
+        if !lead_speed_plausible(m, own_mps) {
+            return false;
+        }
+        let timeout = self.lead.timeout_ns;
+        let follows = |p: Option<(LeadObject, u64)>| {
+            p.filter(|(p, t)| p.valid() && t_ns.saturating_sub(*t) <= timeout)
+                .map(|(p, t)| lead_continues(m, &p, t_ns.saturating_sub(t) as f64 * 1e-9))
+        };
+        // A new object (none before it, or one it does not continue) is
+        // believed at its second report: a ghost from a random payload
+        // would otherwise be a stop point to brake for.
+        if follows(before) == Some(true) || follows(self.lead_candidate) == Some(true) {
+            self.lead_candidate = None;
+            true
+        } else {
+            self.lead_candidate = Some((*m, t_ns));
+            false
         }
     }
 
@@ -446,9 +527,19 @@ mod tests {
     fn frames_become_inputs_and_commands_come_out_protected() {
         let mut n = node();
         for f in frames(0, 0, 30.0, 100.0) {
-            assert_eq!(n.on_frame(&f), Verdict::Accepted);
+            // The radar's first report of an object is held back until a
+            // second continues it.
+            let v = if f.id == LeadObject::ID {
+                Verdict::Rejected(RxKind::Implausible)
+            } else {
+                Verdict::Accepted
+            };
+            assert_eq!(n.on_frame(&f), v);
         }
+        let [_, l, _, _] = frames(4 * MS, 1, 30.0, 100.0 - 30.0 / 3.6 * 0.004);
+        assert_eq!(n.on_frame(&l), Verdict::Accepted);
         let out = n.cycle(5 * MS, 0.1, None);
+        assert!(out.fresh.lead_object);
         assert!(out.fresh.wheel_speeds && out.fresh.driver_input);
         assert_eq!(out.fresh.wheel_speeds_age_ns, 5 * MS);
         let w = out.inputs.wheel_speeds_mps.unwrap();
@@ -593,7 +684,10 @@ mod tests {
         n.on_frame(&l);
         let c = n.counters();
         assert_eq!((c.wheel_speeds.ok, c.wheel_speeds.rejected()), (1, 3));
-        assert_eq!((c.lead_object.ok, c.ignored), (1, 1));
+        assert_eq!(
+            (c.lead_object.ok, c.lead_object.implausible, c.ignored),
+            (0, 1, 1)
+        );
         let out = n.cycle(MS, 0.1, None);
         assert!((out.inputs.wheel_speeds_mps.unwrap()[0] - 30.0 / 3.6).abs() < 1e-9);
     }
@@ -616,5 +710,111 @@ mod tests {
         assert_eq!(st.state(), CtrlState::Fault as u8);
         assert_eq!(st.fault_code(), FaultCode::WheelSpeedStale as u8);
         assert!(BrakeCmd::try_from(out.cmd.payload()).unwrap().request());
+    }
+
+    fn lead(valid: bool, dist_m: f64, v_rel_mps: f64, c: u8, t_ns: u64) -> Frame {
+        Frame::of(
+            &stamp(LeadObject::new(valid, dist_m, v_rel_mps).unwrap(), c),
+            t_ns,
+        )
+    }
+
+    #[test]
+    fn a_new_object_is_believed_at_its_second_report_and_a_ghost_never() {
+        let mut n = node();
+        let none = lead(false, 0.0, 0.0, 0, 0);
+        assert_eq!(n.on_frame(&none), Verdict::Accepted);
+        // One report of an object 30 m ahead, then none again: a ghost.
+        let ghost = lead(true, 30.0, -8.0, 1, 50 * MS);
+        assert_eq!(n.on_frame(&ghost), Verdict::Rejected(RxKind::Implausible));
+        assert_eq!(
+            n.on_frame(&lead(false, 0.0, 0.0, 2, 100 * MS)),
+            Verdict::Accepted
+        );
+        let out = n.cycle(105 * MS, 0.1, None);
+        assert!(
+            !out.inputs.lead.unwrap().valid,
+            "the ghost never reached it"
+        );
+        // A real object: two reports that agree.
+        assert_eq!(
+            n.on_frame(&lead(true, 60.0, -8.0, 3, 150 * MS)),
+            Verdict::Rejected(RxKind::Implausible)
+        );
+        assert_eq!(
+            n.on_frame(&lead(true, 59.6, -8.0, 4, 200 * MS)),
+            Verdict::Accepted
+        );
+        let l = n.cycle(205 * MS, 0.1, None).inputs.lead.unwrap();
+        assert!(l.valid && (l.dist_m - 59.6).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_cut_in_is_believed_at_its_second_report() {
+        let mut n = node();
+        let mut c = 0u8;
+        let mut send = |n: &mut ControlNode, d: f64, t_ms: u64| {
+            c = (c + 1) % 15;
+            n.on_frame(&lead(true, d, -5.0, c, t_ms * MS))
+        };
+        send(&mut n, 80.0, 0);
+        assert_eq!(send(&mut n, 79.75, 50), Verdict::Accepted);
+        // A car cuts in 20 m ahead: the first report is held back...
+        assert_eq!(
+            send(&mut n, 20.0, 100),
+            Verdict::Rejected(RxKind::Implausible)
+        );
+        assert!((n.cycle(105 * MS, 0.1, None).inputs.lead.unwrap().dist_m - 79.75).abs() < 1e-9);
+        // ...the second, continuing it, is believed.
+        assert_eq!(send(&mut n, 19.75, 150), Verdict::Accepted);
+        assert!((n.cycle(155 * MS, 0.1, None).inputs.lead.unwrap().dist_m - 19.75).abs() < 1e-9);
+        // Braking hard behind a lead braking hard continues the track.
+        assert_eq!(send(&mut n, 19.5, 200), Verdict::Accepted);
+    }
+
+    #[test]
+    fn a_lead_that_would_be_reversing_fast_is_rejected() {
+        let mut n = node();
+        let w = stamp(WheelSpeeds::new(36.0, 36.0, 36.0, 36.0).unwrap(), 0);
+        n.on_frame(&Frame::of(&w, 0));
+        n.on_frame(&lead(true, 50.0, -10.0, 0, MS));
+        assert_eq!(
+            n.on_frame(&lead(true, 49.5, -10.0, 1, 51 * MS)),
+            Verdict::Accepted
+        );
+        // 10 m/s own speed, closing at 18 m/s: the lead reversing at 8 m/s.
+        let back = lead(true, 49.0, -18.0, 2, 101 * MS);
+        assert_eq!(n.on_frame(&back), Verdict::Rejected(RxKind::Implausible));
+    }
+
+    #[test]
+    fn of_random_lead_reports_that_pass_the_checksum_hardly_any_reach_the_controller() {
+        // A flood on LEAD_OBJECT: each frame that gets through CRC-8 carries
+        // a random object; a stopped car is 40 m ahead of one doing 10 m/s.
+        let mut uniform = crate::testing::uniform(0x2545_f491_4f6c_dd1d);
+        let (mut reached, n_frames) = (0u32, 10_000u32);
+        for _ in 0..n_frames {
+            let mut n = node();
+            let w = stamp(WheelSpeeds::new(36.0, 36.0, 36.0, 36.0).unwrap(), 0);
+            n.on_frame(&Frame::of(&w, 0));
+            n.on_frame(&lead(true, 40.5, -10.0, 0, 0));
+            n.on_frame(&lead(true, 40.0, -10.0, 1, 50 * MS));
+            let d = (uniform() * 25_000.0).round() / 100.0;
+            let v = (uniform() * 20_000.0 - 10_000.0).round() / 100.0;
+            let valid = uniform() < 0.5;
+            let random = lead(valid, d, v, 2, 75 * MS);
+            if n.on_frame(&random) == Verdict::Accepted {
+                let l = n.cycle(80 * MS, 0.1, None).inputs.lead.unwrap();
+                if l.valid {
+                    reached += 1;
+                    // The few that pass are where the car is.
+                    assert!((l.dist_m - 39.75).abs() < 1.5, "{l:?}");
+                }
+            }
+        }
+        assert!(
+            reached < n_frames / 200,
+            "{reached} of {n_frames} random objects reached the controller"
+        );
     }
 }

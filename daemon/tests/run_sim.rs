@@ -7,7 +7,7 @@ use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
-use can_defs::{BrakeCmd, Message};
+use can_defs::{BrakeCmd, LeadObject, Message};
 use felbrake::config::Config;
 use felbrake::logread::LogFile;
 use felbrake::record::{CycleJson, FrameJson, LogJson, WeightsJson, WeightsReason, topic};
@@ -119,7 +119,13 @@ fn every_cycle_is_logged_on_its_channels_with_schemas() {
     let rx: Vec<FrameJson> = f.parsed(topic::CAN_RX).unwrap();
     let rx_total: u64 = cycles.iter().map(|c| u64::from(c.rx_frames)).sum();
     assert_eq!(rx.len() as u64, rx_total);
-    assert!(rx.iter().all(|f| f.status == "accepted"));
+    // All accepted but the radar's first report of the stopped car: a new
+    // object is believed at its second report.
+    let not_accepted: Vec<_> = rx.iter().filter(|f| f.status != "accepted").collect();
+    let first_lead = rx.iter().position(|f| f.id == LeadObject::ID).unwrap();
+    assert_eq!(not_accepted.len(), 1, "{not_accepted:?}");
+    assert_eq!(not_accepted[0], &rx[first_lead]);
+    assert_eq!(rx[first_lead].status, "implausible");
     let tx: Vec<FrameJson> = f.parsed(topic::CAN_TX).unwrap();
     assert_eq!(tx.len(), 300);
     let cmds: Vec<_> = tx.iter().filter(|f| f.id == BrakeCmd::ID).collect();

@@ -165,6 +165,13 @@ pub fn cases() -> Vec<(String, Change)> {
         }),
     ));
     v.push((
+        "LEAD_OBJECT with random values on 10 % of frames, correctly protected (a flood through CRC-8)".into(),
+        Box::new(|sc| {
+            sc.faults
+                .push(spec(K::RandomValues, Some(M::LeadObject), 0.1))
+        }),
+    ));
+    v.push((
         "WHEEL_SPEEDS counter stuck".into(),
         Box::new(|sc| {
             sc.faults
@@ -528,7 +535,16 @@ pub fn write(
          those, about 1 in 800 pass both checks (`controller/src/node.rs`, test \
          `of_random_wheel_speeds_that_pass_the_checksum_hardly_any_reach_the_controller`), and a cycle with any rejected \
          frame is not learned from. The random-values row above: every such frame was rejected; three in a row (0.1 % of \
-         frames at 10 %) leave WHEEL_SPEEDS stale for its 30 ms timeout, which is a WheelSpeedStale fault like lost frames."
+         frames at 10 %) leave WHEEL_SPEEDS stale for its 30 ms timeout, which is a WheelSpeedStale fault like lost frames.\n\n\
+         A lead report is implausible when the lead's own speed (own plus relative speed) is below -3 m/s, or when it does \
+         not continue the last accepted report (its distance within 1 m of the one predicted from that report's distance and \
+         relative speed, plus the effect of 2 G of relative acceleration; its relative speed within 1 m/s plus 2 G times the \
+         time between) nor the last report that did not: a new object, at start, after no object, or a cut-in, is believed at \
+         its second report, 50 ms later, so that a ghost from a random payload is never a stop point to brake for. Each first \
+         report of a new object therefore counts once as implausible (the reference row's 1). In the LEAD_OBJECT random-values \
+         row, 11 ghosts were rejected and the command stayed at most 0.964 A (0.933 A in the reference); without the check \
+         the controller's own radar-jump logic kept the stop at 3.03 m, but the ghosts raised the command to 1.174 A \
+         (measured once with the check disabled, not a row here). No sweep run rejects more than the first report."
     );
     std::fs::write(dir.join("REPORT.md"), md)
 }
