@@ -151,24 +151,93 @@ pub fn parse_line(line: &str, number: usize) -> Result<Option<BusFrame>, Candump
     }))
 }
 
-/// Parses a whole log. A frame the bus log cannot keep is an error with
-/// its line number, or, with `skip_foreign`, left out and counted.
-pub fn parse_log(text: &str, skip_foreign: bool) -> Result<(Vec<BusFrame>, Skipped), CandumpError> {
-    let mut out = Vec::new();
-    let mut skipped = Skipped::default();
-    for (k, line) in text.lines().enumerate() {
-        match parse_line(line, k + 1) {
-            Ok(Some(f)) => out.push(f),
-            Ok(None) => {}
-            Err(e) if skip_foreign && e.foreign.is_some() => match e.foreign {
-                Some(Foreign::Fd) => skipped.fd += 1,
-                Some(Foreign::Remote) => skipped.remote += 1,
-                _ => skipped.extended_low_id += 1,
-            },
-            Err(e) => return Err(e),
+/// The longest line read, bytes: a candump line is under 100, so a longer
+/// one (a binary file, a fifo from /dev/zero) is an error, not memory.
+pub const MAX_LINE_BYTES: usize = 4096;
+
+/// Reads a candump log line by line: memory stays at one line however
+/// large the input. A frame the bus log cannot keep is an error with its
+/// line number, or, with `skip_foreign`, left out and counted.
+#[derive(Debug)]
+pub struct CandumpReader<R> {
+    input: R,
+    line: Vec<u8>,
+    number: usize,
+    skip_foreign: bool,
+    /// Frames left out so far.
+    pub skipped: Skipped,
+}
+
+impl<R: std::io::BufRead> CandumpReader<R> {
+    /// A reader of `input`.
+    pub fn new(input: R, skip_foreign: bool) -> Self {
+        Self {
+            input,
+            line: Vec::with_capacity(128),
+            number: 0,
+            skip_foreign,
+            skipped: Skipped::default(),
         }
     }
-    Ok((out, skipped))
+
+    /// The next frame, or None at the end.
+    pub fn next_frame(&mut self) -> Result<Option<BusFrame>, ConvertError> {
+        use std::io::{BufRead, Read};
+        loop {
+            self.line.clear();
+            let n = (&mut self.input)
+                .take(MAX_LINE_BYTES as u64 + 1)
+                .read_until(b'\n', &mut self.line)?;
+            if n == 0 {
+                return Ok(None);
+            }
+            self.number += 1;
+            let err = |reason: String| CandumpError {
+                line: self.number,
+                reason,
+                foreign: None,
+            };
+            if n > MAX_LINE_BYTES {
+                return Err(err(format!(
+                    "longer than {MAX_LINE_BYTES} bytes: not a candump log"
+                ))
+                .into());
+            }
+            let text = std::str::from_utf8(&self.line)
+                .map_err(|_| err("not text: not a candump log".into()))?;
+            match parse_line(text.trim_end_matches(['\n', '\r']), self.number) {
+                Ok(Some(f)) => return Ok(Some(f)),
+                Ok(None) => {}
+                Err(e) if self.skip_foreign && e.foreign.is_some() => match e.foreign {
+                    Some(Foreign::Fd) => self.skipped.fd += 1,
+                    Some(Foreign::Remote) => self.skipped.remote += 1,
+                    _ => self.skipped.extended_low_id += 1,
+                },
+                Err(e) => return Err(e.into()),
+            }
+        }
+    }
+}
+
+/// Parses a whole log held in memory (tests, the fuzzer); see
+/// [`CandumpReader`].
+pub fn parse_log(text: &str, skip_foreign: bool) -> Result<(Vec<BusFrame>, Skipped), CandumpError> {
+    let mut r = CandumpReader::new(text.as_bytes(), skip_foreign);
+    let mut out = Vec::new();
+    loop {
+        match r.next_frame() {
+            Ok(Some(f)) => out.push(f),
+            Ok(None) => return Ok((out, r.skipped)),
+            Err(ConvertError::Candump(e)) => return Err(e),
+            Err(e) => {
+                return Err(CandumpError {
+                    line: r.number,
+                    reason: e.to_string(),
+                    foreign: None,
+                });
+            }
+        }
+    }
 }
 
 /// One candump log line.
@@ -231,34 +300,56 @@ pub fn mcap_to_candump(log: &LogFile, iface: &str) -> Result<String, ConvertErro
 /// The metadata record that marks an MCAP file as a bus log.
 pub const BUSLOG_METADATA: &str = "felbrake.buslog";
 
-/// Writes bus frames as an MCAP bus log: felbrake's own frames (BRAKE_CMD,
-/// BRAKE_CTRL_STATUS) on `/can/tx`, all others on `/can/rx` with the
-/// status `unchecked`; the timestamps as they are.
-pub fn frames_to_mcap(frames: &[BusFrame], source: &str, path: &Path) -> Result<(), ConvertError> {
-    let file = std::fs::File::create(path)?;
-    let mut w = mcap::WriteOptions::new()
-        .compression(Some(mcap::Compression::Zstd))
-        .compression_threads(0)
-        .profile("")
-        .library(concat!("felbrake ", env!("CARGO_PKG_VERSION"), " convert"))
-        .create(BufWriter::new(file))?;
-    let schema = w.add_schema("felbrake.CanFrame", "jsonschema", &schema_of::<FrameJson>())?;
-    let none = BTreeMap::new();
-    let rx = w.add_channel(schema, topic::CAN_RX, "json", &none)?;
-    let tx = w.add_channel(schema, topic::CAN_TX, "json", &none)?;
-    let mut meta = BTreeMap::new();
-    meta.insert("source".to_string(), source.to_string());
-    let ifaces: std::collections::BTreeSet<&str> =
-        frames.iter().map(|f| f.iface.as_str()).collect();
-    meta.insert(
-        "interfaces".to_string(),
-        ifaces.into_iter().collect::<Vec<_>>().join(","),
-    );
-    w.write_metadata(&mcap::records::Metadata {
-        name: BUSLOG_METADATA.into(),
-        metadata: meta,
-    })?;
-    for (seq, bf) in frames.iter().enumerate() {
+/// Writes an MCAP bus log frame by frame: felbrake's own frames
+/// (BRAKE_CMD, BRAKE_CTRL_STATUS) on `/can/tx`, all others on `/can/rx`
+/// with the status `unchecked`; the timestamps as they are. The metadata
+/// record that marks it as a bus log, with the interfaces seen, comes last.
+pub struct BusLogWriter {
+    w: mcap::Writer<BufWriter<std::fs::File>>,
+    rx: u16,
+    tx: u16,
+    seq: u32,
+    source: String,
+    ifaces: std::collections::BTreeSet<String>,
+}
+
+impl std::fmt::Debug for BusLogWriter {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("BusLogWriter")
+            .field("seq", &self.seq)
+            .finish()
+    }
+}
+
+impl BusLogWriter {
+    /// A new bus log at `path`, converted from `source`.
+    pub fn create(path: &Path, source: &str) -> Result<Self, ConvertError> {
+        let file = std::fs::File::create(path)?;
+        let mut w = mcap::WriteOptions::new()
+            .compression(Some(mcap::Compression::Zstd))
+            .compression_threads(0)
+            .profile("")
+            .library(concat!("felbrake ", env!("CARGO_PKG_VERSION"), " convert"))
+            .create(BufWriter::new(file))?;
+        let schema = w.add_schema("felbrake.CanFrame", "jsonschema", &schema_of::<FrameJson>())?;
+        let none = BTreeMap::new();
+        let rx = w.add_channel(schema, topic::CAN_RX, "json", &none)?;
+        let tx = w.add_channel(schema, topic::CAN_TX, "json", &none)?;
+        Ok(Self {
+            w,
+            rx,
+            tx,
+            seq: 0,
+            source: source.to_string(),
+            ifaces: Default::default(),
+        })
+    }
+
+    /// Appends a frame.
+    pub fn write(&mut self, bf: &BusFrame) -> Result<(), ConvertError> {
+        if !self.ifaces.contains(&bf.iface) {
+            self.ifaces.insert(bf.iface.clone());
+        }
         let own = bf.frame.id == BrakeCmd::ID || bf.frame.id == BrakeCtrlStatus::ID;
         let j = FrameJson {
             t_mono_ns: bf.t_ns,
@@ -267,19 +358,68 @@ pub fn frames_to_mcap(frames: &[BusFrame], source: &str, path: &Path) -> Result<
             status: if own { "sent" } else { "unchecked" }.into(),
         };
         let data = serde_json::to_vec(&j).map_err(|e| ConvertError::Malformed(e.to_string()))?;
-        w.write_to_known_channel(
+        self.w.write_to_known_channel(
             &mcap::records::MessageHeader {
-                channel_id: if own { tx } else { rx },
-                sequence: seq as u32,
+                channel_id: if own { self.tx } else { self.rx },
+                sequence: self.seq,
                 log_time: bf.t_ns,
                 publish_time: bf.t_ns,
             },
             &data,
         )?;
+        self.seq = self.seq.wrapping_add(1);
+        Ok(())
     }
-    w.finish()?;
-    w.into_inner().flush()?;
-    Ok(())
+
+    /// Writes the metadata and finishes the file.
+    pub fn finish(mut self) -> Result<(), ConvertError> {
+        let mut meta = BTreeMap::new();
+        meta.insert("source".to_string(), self.source.clone());
+        let ifaces: Vec<&str> = self.ifaces.iter().map(String::as_str).collect();
+        meta.insert("interfaces".to_string(), ifaces.join(","));
+        self.w.write_metadata(&mcap::records::Metadata {
+            name: BUSLOG_METADATA.into(),
+            metadata: meta,
+        })?;
+        self.w.finish()?;
+        self.w.into_inner().flush()?;
+        Ok(())
+    }
+}
+
+/// Writes bus frames held in memory as an MCAP bus log ([`BusLogWriter`]).
+pub fn frames_to_mcap(frames: &[BusFrame], source: &str, path: &Path) -> Result<(), ConvertError> {
+    let mut w = BusLogWriter::create(path, source)?;
+    for bf in frames {
+        w.write(bf)?;
+    }
+    w.finish()
+}
+
+/// Converts a candump log to an MCAP bus log, streaming: memory stays at a
+/// line and a chunk however large the input. On an error the partial
+/// output is removed. The frames written, and those left out.
+pub fn candump_to_mcap<R: std::io::BufRead>(
+    input: R,
+    skip_foreign: bool,
+    source: &str,
+    path: &Path,
+) -> Result<(u64, Skipped), ConvertError> {
+    let mut r = CandumpReader::new(input, skip_foreign);
+    let mut w = BusLogWriter::create(path, source)?;
+    let result = (|| {
+        let mut n = 0u64;
+        while let Some(f) = r.next_frame()? {
+            w.write(&f)?;
+            n += 1;
+        }
+        w.finish()?;
+        Ok((n, r.skipped))
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(path);
+    }
+    result
 }
 
 /// The frames of a bus log (or of any felbrake log's `/can/rx`), stamped
@@ -352,5 +492,39 @@ mod tests {
         ] {
             assert!(parse_line(bad, 9).is_err(), "{bad}");
         }
+    }
+
+    #[test]
+    fn an_endless_line_is_an_error_at_its_number_not_memory() {
+        // A fifo from /dev/zero: one line that never ends.
+        let mut r = CandumpReader::new(std::io::BufReader::new(std::io::repeat(0)), false);
+        let e = r.next_frame().unwrap_err().to_string();
+        assert!(
+            e.contains("line 1") && e.contains("longer than 4096"),
+            "{e}"
+        );
+        let text = "(1.0) vcan0 1A0#00\n(1.1) vcan0 1A0#01\n\u{1}\u{ff}";
+        let mut r = CandumpReader::new(text.as_bytes(), false);
+        assert!(r.next_frame().unwrap().is_some());
+        assert!(r.next_frame().unwrap().is_some());
+        let e = r.next_frame().unwrap_err().to_string();
+        assert!(e.contains("line 3"), "{e}");
+    }
+
+    #[test]
+    fn a_conversion_that_fails_leaves_no_partial_output() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("bus.mcap");
+        let text = "(1.0) vcan0 1A0#00\n(1.1) vcan0 1A0##F00\n";
+        let e = candump_to_mcap(text.as_bytes(), false, "t", &out).unwrap_err();
+        assert!(e.to_string().contains("line 2"), "{e}");
+        assert!(!out.exists());
+        let (n, skipped) = candump_to_mcap(text.as_bytes(), true, "t", &out).unwrap();
+        assert_eq!((n, skipped.fd), (1, 1));
+        let log = LogFile::read_path(&out).unwrap();
+        assert!(log.truncated.is_none());
+        let meta = log.metadata_of(BUSLOG_METADATA).unwrap();
+        assert_eq!(meta.get("interfaces").map(String::as_str), Some("vcan0"));
+        assert_eq!(rx_frames(&log).unwrap().len(), 1);
     }
 }

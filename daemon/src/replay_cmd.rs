@@ -93,10 +93,15 @@ fn is_mcap(p: &Path) -> bool {
 pub fn convert(a: &ConvertArgs) -> Result<()> {
     match (is_mcap(&a.input), is_mcap(&a.output)) {
         (false, true) => {
-            let text = std::fs::read_to_string(&a.input)
+            let input = std::fs::File::open(&a.input)
                 .with_context(|| format!("reading {}", a.input.display()))?;
-            let (frames, skipped) = candump::parse_log(&text, a.skip_foreign)
-                .with_context(|| a.input.display().to_string())?;
+            let (frames, skipped) = candump::candump_to_mcap(
+                std::io::BufReader::with_capacity(64 * 1024, input),
+                a.skip_foreign,
+                &a.input.display().to_string(),
+                &a.output,
+            )
+            .with_context(|| a.input.display().to_string())?;
             if skipped.total() > 0 {
                 eprintln!(
                     "{}: left out {} CAN FD, {} remote and {} extended frames with an ID of 0x7FF or less",
@@ -106,12 +111,10 @@ pub fn convert(a: &ConvertArgs) -> Result<()> {
                     skipped.extended_low_id
                 );
             }
-            candump::frames_to_mcap(&frames, &a.input.display().to_string(), &a.output)
-                .with_context(|| format!("writing {}", a.output.display()))?;
             eprintln!(
                 "{}: {} frames -> {}",
                 a.input.display(),
-                frames.len(),
+                frames,
                 a.output.display()
             );
         }
