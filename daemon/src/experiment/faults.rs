@@ -241,6 +241,15 @@ pub fn cases() -> Vec<(String, Change)> {
         Box::new(|sc| sc.faults.push(spec(K::FrameLoss, Some(M::BrakeCmd), 1.0))),
     ));
     v.push((
+        "bus at full load: half the frames 2 ms late (lost arbitration), 20 % of BRAKE_CMD never sent (the transmit queue still full after the retries)".into(),
+        Box::new(|sc| {
+            let mut late = spec(K::Delay, None, 0.5);
+            late.delay_ms = 2.0;
+            sc.faults.push(late);
+            sc.faults.push(spec(K::FrameLoss, Some(M::BrakeCmd), 0.2));
+        }),
+    ));
+    v.push((
         "diverging network: eta = 1 (200 times step 2's)".into(),
         Box::new(|sc| {
             sc.controller.eta = 1.0;
@@ -546,5 +555,78 @@ pub fn write(
          the controller's own radar-jump logic kept the stop at 3.03 m, but the ghosts raised the command to 1.174 A \
          (measured once with the check disabled, not a row here). No sweep run rejects more than the first report."
     );
+    md.push_str(INPUT_CLASSES);
     std::fs::write(dir.join("REPORT.md"), md)
+}
+
+/// What felbrake does with each class of bad input, and the test that
+/// holds it (issue 15's classes; the fix is the class, not the example).
+const INPUT_CLASSES: &str = "
+## Input classes
+
+| input class | what felbrake does | the test that holds it |
+|---|---|---|
+| a configuration value out of its range (every numeric key has one; 1e308, 0, negative, NaN) | refused by `check-config` and `run` before anything starts, one line naming key, value and range | `controller/src/config.rs` `no_float_key_takes_1e308`, `errors_name_key_and_value`; `daemon/tests/bad_input.rs` `configuration_values_out_of_range_are_refused_by_key` (property) |
+| an unknown key, text that is not TOML | refused, naming the key or the line | `controller/src/config.rs` `toml_with_unknown_key_is_refused`; `daemon/tests/bad_input.rs` `configuration_text_never_panics` |
+| a host setting the machine cannot honour (`loop.cpu` beyond its CPUs), a log directory that is a file, a weights path that is a directory | refused before work starts | `daemon/tests/user_errors.rs` `a_cpu_the_machine_does_not_have_is_refused_by_check_config`, `a_log_dir_that_is_a_file_and_a_weights_path_that_is_a_dir_are_refused_before_work` |
+| a scenario value out of range (mass, wheel scale, lead distance, `end.max_s`) | refused with key, value and range | `vplant/src/scenario.rs` `errors_name_the_key`, `every_builtin_parses_and_validates` |
+| a weights file with a weight beyond +-1e3, non-finite, the wrong shape, or not JSON | refused with a warning naming the weight; the shipped weights run instead, never feedback only in silence | `controller/src/network.rs` `weights_file_round_trip_and_rejections`; `daemon/src/weights.rs` `save_load_round_trip_and_corrupt_files_are_replaced`; `daemon/tests/bad_input.rs` `weights_text_never_panics_and_what_loads_is_finite` |
+| a CAN frame of the wrong length, a bad checksum, a repeated or jumping counter, a raw value beyond the DBC range | rejected, counted per message and kind in /can/rx and the summary, never reaches the controller; the cycle is not learned from | `can-defs` property tests; `controller/src/node.rs` `bad_frames_are_counted_per_message_and_change_nothing`; the checksum, counter and NaN rows above |
+| wheel speeds that pass E2E but cannot be the car's (spread, rate) | rejected as `implausible` | `controller/src/node.rs` `wheel_speeds_that_cannot_be_the_car_s_are_rejected_and_not_learned_from`, `of_random_wheel_speeds_that_pass_the_checksum_hardly_any_reach_the_controller`; the WHEEL_SPEEDS random-values row |
+| lead reports that pass E2E but cannot be a vehicle ahead (reversing, not continuing the track), a ghost | rejected as `implausible`; a new object believed at its second report | `controller/src/node.rs` `a_new_object_is_believed_at_its_second_report_and_a_ghost_never`, `a_cut_in_is_believed_at_its_second_report`, `a_lead_that_would_be_reversing_fast_is_rejected`, `of_random_lead_reports_that_pass_the_checksum_hardly_any_reach_the_controller`; the LEAD_OBJECT random-values row |
+| NaN, Inf and absurd values inside the process | a fallback command, a fault, weights kept finite | the table of direct inputs above; `controller/src/supervisor.rs` `output_is_clamped_and_slew_limited` |
+| a full bus (ENOBUFS, EAGAIN on send) | retried within the cycle, counted (`send_retries`, `send_failures`) | `daemon/src/control.rs` `a_full_queue_is_retried_within_the_cycle` and its neighbours; the full-load row above |
+| a log killed mid-write (SIGKILL, the watchdog) | read and replayed up to its last whole chunk, saying where it ended; the configuration and starting weights are in the first chunk | `daemon/tests/crash.rs` `kill_9_at_random_moments_leaves_readable_logs_and_whole_weights`, `a_kill_before_the_first_flush_leaves_a_felbrake_log_with_its_starting_weights`; `tests/package/run` (the watchdog and SIGKILL under systemd) |
+| a log damaged after it was written (a chunk's CRC, compression or contents; a finished file whose records do not add up) | an error naming the byte offset, non-zero exit | `daemon/tests/bad_input.rs` `a_damaged_chunk_is_an_error_with_its_offset_not_a_short_log`, `a_real_log_mutated_or_cut_never_panics` (property) |
+| a file that is not MCAP, or not felbrake's | refused at its magic or metadata, with the reason | `daemon/tests/replay.rs` `a_truncated_log_replays_to_its_last_whole_chunk_and_foreign_files_are_refused` |
+| length fields that ask for gigabytes | bounded before anything is allocated | `daemon/tests/bad_input.rs` `inputs_the_fuzzer_found_are_read_without_panic_or_huge_allocations`; `fuzz/run` |
+| outputs that would overwrite: two runs in the same second, `replay --out` onto its input | the next free name (`PREFIX-2-001.mcap`, ...), or refused before work | `daemon/tests/run_sim.rs` `a_second_run_with_the_same_name_never_replaces_the_first_runs_log`; `daemon/tests/replay.rs` `replay_refuses_to_write_over_the_log_it_replays` |
+| candump lines that are malformed, CAN FD, remote, low extended IDs | refused with the line number, or left out and counted with `--skip-foreign`; an ID is never changed | `daemon/src/candump.rs` `lines_round_trip_and_bad_lines_are_errors_not_panics`; `daemon/tests/bad_input.rs` `candump_lines_never_panic_and_what_parses_round_trips` |
+| a user error of any kind | one line (the cause chain once), no backtrace unless FELBRAKE_BACKTRACE is set, colour only on a terminal, at most 2000 bytes | `daemon/tests/user_errors.rs` (`one_clean_line` on every case), `a_value_of_megabytes_is_named_not_repeated` |
+| memory and time: `sim --truth` on a long drive; `convert` of a large candump log, or of a fifo from /dev/zero | streamed: bounded (BENCHMARKS.md); a line longer than 4096 bytes is an error at its number; a failed conversion leaves no partial output | `bench/run` (`sim_truth_600s_peak_rss_mib`, `convert_candump_1gb_peak_rss_mib`); `daemon/src/candump.rs` `an_endless_line_is_an_error_at_its_number_not_memory`, `a_conversion_that_fails_leaves_no_partial_output` |
+";
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used, clippy::panic)]
+
+    /// Every test the input-class table names exists in the file it names
+    /// before it, so that the table cannot point at nothing.
+    #[test]
+    fn the_input_class_table_names_tests_that_exist() {
+        let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        let mut checked = 0;
+        for row in super::INPUT_CLASSES.lines().filter(|l| l.starts_with("| ")) {
+            let Some(tests) = row.trim_end_matches('|').rsplit('|').next() else {
+                continue;
+            };
+            let mut file: Option<(String, String)> = None;
+            for (k, tok) in tests.split('`').enumerate() {
+                if k % 2 == 0 {
+                    continue;
+                }
+                if tok.contains('/') {
+                    let text = std::fs::read_to_string(root.join(tok))
+                        .unwrap_or_else(|e| panic!("{tok}: {e}"));
+                    file = Some((tok.to_string(), text));
+                } else if tok
+                    .bytes()
+                    .all(|b| b.is_ascii_lowercase() || b == b'_' || b.is_ascii_digit())
+                    && tok.matches('_').count() >= 3
+                {
+                    let (path, text) = file
+                        .as_ref()
+                        .unwrap_or_else(|| panic!("no file before {tok}"));
+                    let wanted = if path.ends_with(".rs") {
+                        format!("fn {tok}(")
+                    } else {
+                        tok.to_string()
+                    };
+                    assert!(text.contains(&wanted), "{tok} is not in {path}");
+                    checked += 1;
+                }
+            }
+        }
+        assert!(checked >= 25, "{checked}");
+    }
 }
