@@ -28,6 +28,22 @@ pub enum LogReadError {
     /// It does not start with the MCAP magic bytes.
     #[error("not an MCAP file (it does not start with the MCAP magic bytes)")]
     NotMcap,
+    /// Not a regular file (a fifo, a device): a log is read from a file.
+    #[error("not a regular file (a log is read from a file, not a fifo or a device)")]
+    NotAFile,
+    /// Reading it would take more memory than the machine has available.
+    #[error(
+        "a log of {size_mib} MiB needs about {need_mib} MiB of memory to read, and {available_mib} MiB \
+         are available (the reader holds the whole log; felbrake's logs rotate at log.max_file_mib, 256 by default)"
+    )]
+    TooLarge {
+        /// Its size, MiB.
+        size_mib: u64,
+        /// What reading it takes, MiB.
+        need_mib: u64,
+        /// MemAvailable, MiB.
+        available_mib: u64,
+    },
     /// An MCAP file broken before its first message.
     #[error("unreadable MCAP file: {0}")]
     Broken(String),
@@ -83,6 +99,19 @@ pub struct LogFile {
     /// Where the file ended early, when it did: the error after the last
     /// whole record. None: read to its end.
     pub truncated: Option<String>,
+}
+
+/// Reading a log takes about this many times its size in memory: the
+/// file, its decompressed messages (JSON compresses about 6:1) and what
+/// the replay parses from them (measured: BENCHMARKS.md).
+pub const READ_MEMORY_FACTOR: u64 = 16;
+
+/// MemAvailable of /proc/meminfo, bytes (None where it cannot be read).
+fn mem_available_bytes() -> Option<u64> {
+    let text = std::fs::read_to_string("/proc/meminfo").ok()?;
+    let line = text.lines().find(|l| l.starts_with("MemAvailable:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib.saturating_mul(1024))
 }
 
 /// The MCAP magic bytes.
@@ -220,12 +249,35 @@ fn decompress(compression: &str, data: &[u8], size: u64) -> Result<Vec<u8>, Stri
 }
 
 impl LogFile {
-    /// Reads a file.
+    /// Reads a file: its magic first, then, if the machine has the memory
+    /// for it ([`READ_MEMORY_FACTOR`] times its size), the rest.
     pub fn read_path(path: &Path) -> Result<Self, LogReadError> {
-        let bytes = std::fs::read(path).map_err(|source| LogReadError::Io {
+        let io = |source| LogReadError::Io {
             path: path.display().to_string(),
             source,
-        })?;
+        };
+        let mut f = std::fs::File::open(path).map_err(io)?;
+        let meta = f.metadata().map_err(io)?;
+        if !meta.is_file() {
+            return Err(LogReadError::NotAFile);
+        }
+        let mut magic = [0u8; MAGIC.len()];
+        if f.read_exact(&mut magic).is_err() || &magic != MAGIC {
+            return Err(LogReadError::NotMcap);
+        }
+        let need = meta.len().saturating_mul(READ_MEMORY_FACTOR);
+        if let Some(available) = mem_available_bytes()
+            && need > available
+        {
+            return Err(LogReadError::TooLarge {
+                size_mib: meta.len() >> 20,
+                need_mib: need >> 20,
+                available_mib: available >> 20,
+            });
+        }
+        let mut bytes = Vec::with_capacity(usize::try_from(meta.len()).unwrap_or(0));
+        bytes.extend_from_slice(&magic);
+        f.read_to_end(&mut bytes).map_err(io)?;
         Self::read(&bytes)
     }
 

@@ -119,7 +119,8 @@ pub fn convert(a: &ConvertArgs) -> Result<()> {
             );
         }
         (true, false) => {
-            let log = LogFile::read_path(&a.input)?;
+            let log =
+                LogFile::read_path(&a.input).with_context(|| a.input.display().to_string())?;
             if let Some(t) = &log.truncated {
                 eprintln!("warning: {} ends early: {t}", a.input.display());
             }

@@ -65,6 +65,40 @@ fn chunk_offsets(bytes: &[u8]) -> Vec<(usize, usize)> {
 }
 
 #[test]
+fn a_device_or_a_file_larger_than_memory_allows_is_refused_before_it_is_read() {
+    use felbrake::logread::LogReadError;
+    // /dev/zero (or a fifo fed from it) would be read until memory ran out.
+    let e = LogFile::read_path(Path::new("/dev/zero")).unwrap_err();
+    assert!(matches!(e, LogReadError::NotAFile), "{e}");
+    // A sparse file of 1 TiB that starts like MCAP: refused at once, not
+    // read for minutes into more memory than the machine has.
+    let dir = tempfile::tempdir().unwrap();
+    let p = dir.path().join("huge.mcap");
+    let f = std::fs::File::create(&p).unwrap();
+    std::io::Write::write_all(&mut &f, felbrake::logread::MAGIC).unwrap();
+    f.set_len(1 << 40).unwrap();
+    let e = LogFile::read_path(&p).unwrap_err();
+    assert!(
+        matches!(
+            e,
+            LogReadError::TooLarge {
+                size_mib: 1_048_576,
+                ..
+            }
+        ),
+        "{e}"
+    );
+    assert!(e.to_string().contains("needs about 16777216 MiB"), "{e}");
+    // Not MCAP: refused at its first 8 bytes, whatever its size.
+    let q = dir.path().join("zeros.mcap");
+    std::fs::File::create(&q).unwrap().set_len(1 << 40).unwrap();
+    assert!(matches!(
+        LogFile::read_path(&q).unwrap_err(),
+        LogReadError::NotMcap
+    ));
+}
+
+#[test]
 fn a_damaged_chunk_is_an_error_with_its_offset_not_a_short_log() {
     let good = a_real_log();
     let chunks = chunk_offsets(&good);
