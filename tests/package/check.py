@@ -69,7 +69,11 @@ EXPECT = {
     "install.active": (lambda v: v == "inactive", "installing does not start the service"),
     "install.dma_latency": (lambda v: v == "felbrake:660", "the udev rule gives group felbrake /dev/cpu_dma_latency"),
     "networkd.vcan0_up_s": (lambda v: seconds_within(v, 30), "systemd-networkd creates vcan0 from the packaged .netdev"),
-    "vplant.active": (lambda v: v == "active", "vplant runs on vcan0"),
+    "vplant.install_rc": (lambda v: v == "0", "apt install ./felbrake-vplant_*.deb succeeds"),
+    "vplant.enabled_after_install": (lambda v: v == "disabled", "installing it enables no instance"),
+    "vplant.active": (lambda v: v == "active", "felbrake-vplant@vcan0 runs on vcan0"),
+    "vplant.policy": (lambda v: v == "SCHED_FIFO", "under SCHED_FIFO, set by systemd"),
+    "vplant.user_is_dynamic": (lambda v: v == "yes", "as a dynamic user"),
     "start.rc": (lambda v: v == "0", "systemctl enable --now felbrake succeeds"),
     "start.active": (lambda v: v == "active/running", "READY=1 reached: active/running, not activating"),
     "start.enabled": (lambda v: v == "enabled", "the service is enabled"),
@@ -126,6 +130,9 @@ EXPECT = {
     "purge.logs": (lambda v: v == "gone", "/var/log/felbrake is gone"),
     "purge.unit": (lambda v: v == "gone", "the unit is gone"),
     "purge.user": (lambda v: v == "kept", "the system user stays, as Debian leaves system users"),
+    "vplant.purge_rc": (lambda v: v == "0", "apt-get purge felbrake-vplant succeeds"),
+    "vplant.after_purge": (lambda v: v in ("inactive", "failed"), "its running instance was stopped"),
+    "vplant.binary_after_purge": (lambda v: v == "gone", "vplant is gone"),
 }
 
 

@@ -91,11 +91,17 @@ fact networkd.vcan0_up_s "$(wait_for 30 sh -c 'ip link show vcan0 | grep -q "UP,
 ip -d link show vcan0
 networkctl list --no-pager
 
-say "vplant on vcan0 (the bench's virtual car)"
-systemd-run --unit=vplant --property=CPUSchedulingPolicy=fifo --property=CPUSchedulingPriority=70 \
-    /usr/local/bin/vplant --iface vcan0 --scenario $T/bench.toml
+say "apt install ./felbrake-vplant; felbrake-vplant@vcan0 (the bench's virtual car)"
+apt-get install -y $T/vplant/felbrake-vplant_*.deb </dev/null
+fact vplant.install_rc $?
+fact vplant.enabled_after_install "$(systemctl is-enabled felbrake-vplant@vcan0)"
+echo "VPLANT_SCENARIO=$T/bench.toml" >/etc/default/felbrake-vplant
+systemctl start felbrake-vplant@vcan0
 sleep 1
-fact vplant.active "$(systemctl is-active vplant)"
+fact vplant.active "$(systemctl is-active felbrake-vplant@vcan0)"
+vpid=$(systemctl show felbrake-vplant@vcan0 -p MainPID --value)
+fact vplant.policy "$(chrt -p "$vpid" | sed -n '1s/.*policy: *//p' | tr -d ' ')"
+fact vplant.user_is_dynamic "$([ "$(stat -c %u "/proc/$vpid")" -ge 61184 ] && echo yes || echo no)"
 
 # --- the service ------------------------------------------------------------
 say "systemctl enable --now felbrake"
@@ -109,7 +115,7 @@ pid=$(prop MainPID)
 fact start.pid "$pid"
 process_facts run1 "$pid"
 sleep 5
-fact run1.vplant_active "$(systemctl is-active vplant)"
+fact run1.vplant_active "$(systemctl is-active felbrake-vplant@vcan0)"
 
 say "systemctl stop felbrake"
 t0=$(date +%s.%N)
@@ -199,7 +205,11 @@ fact purge.logs "$([ -e /var/log/felbrake ] && echo present || echo gone)"
 fact purge.unit "$([ -e /usr/lib/systemd/system/felbrake.service ] && echo present || echo gone)"
 fact purge.user "$(getent passwd felbrake >/dev/null && echo kept || echo removed)"
 
-systemctl stop vplant
+say "apt-get purge felbrake-vplant: its running instance stops"
+apt-get purge -y felbrake-vplant </dev/null
+fact vplant.purge_rc $?
+fact vplant.after_purge "$(systemctl is-active felbrake-vplant@vcan0)"
+fact vplant.binary_after_purge "$([ -e /usr/bin/vplant ] && echo present || echo gone)"
 journalctl -b -o short-monotonic --no-pager >"$R/journal-all.txt"
 fact done yes
 sync
