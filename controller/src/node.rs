@@ -180,9 +180,13 @@ pub struct ControlNode {
     pressure: Track<BrakePressure>,
     driver: Track<DriverInput>,
     lead_wheel_mps: Option<f64>,
-    /// The last lead report that did not continue the accepted ones: a
-    /// new object is believed once a second report continues it; a random
-    /// payload that passed CRC-8 is not followed by one that continues it.
+    /// The last accepted lead report with an object: the track a report
+    /// must continue (a report without an object, a radar dropout for a
+    /// frame, does not end it).
+    lead_track: Option<(LeadObject, u64)>,
+    /// The last lead report that did not continue the track: a new object
+    /// is believed once a second report continues it; a random payload
+    /// that passed CRC-8 is not followed by one that continues it.
     lead_candidate: Option<(LeadObject, u64)>,
     /// A frame of an input message was rejected since the last cycle.
     rejected_since_cycle: bool,
@@ -277,6 +281,7 @@ impl ControlNode {
             pressure: Track::new(cfg.timeout_brake_pressure_ms, d),
             driver: Track::new(cfg.timeout_driver_input_ms, d),
             lead_wheel_mps: None,
+            lead_track: None,
             lead_candidate: None,
             rejected_since_cycle: false,
             ignored: 0,
@@ -356,7 +361,7 @@ impl ControlNode {
                     .peek(f.t_ns)
                     .map(|w| w.all_kph().iter().map(|v| kph_to_mps(*v)).sum::<f64>() / 4.0);
                 if let Some((m, _)) = self.lead.newest
-                    && !self.lead_plausible(&m, before, own_mps, f.t_ns)
+                    && !self.lead_plausible(&m, own_mps, f.t_ns)
                 {
                     self.lead.newest = before;
                     self.lead.rx.reject_implausible();
@@ -375,16 +380,10 @@ impl ControlNode {
     }
 
     /// Whether a lead report that passed E2E is plausible: a speed a
-    /// vehicle ahead can have, and continuing `before` (the last accepted,
-    /// within its timeout) or the candidate. A report with no object is.
-    /// Keeps the candidate.
-    fn lead_plausible(
-        &mut self,
-        m: &LeadObject,
-        before: Option<(LeadObject, u64)>,
-        own_mps: Option<f64>,
-        t_ns: u64,
-    ) -> bool {
+    /// vehicle ahead can have, and continuing the track (within the
+    /// message's timeout) or the candidate. A report with no object is.
+    /// Keeps the track and the candidate.
+    fn lead_plausible(&mut self, m: &LeadObject, own_mps: Option<f64>, t_ns: u64) -> bool {
         if !m.valid() {
             return true;
         }
@@ -393,13 +392,14 @@ impl ControlNode {
         }
         let timeout = self.lead.timeout_ns;
         let follows = |p: Option<(LeadObject, u64)>| {
-            p.filter(|(p, t)| p.valid() && t_ns.saturating_sub(*t) <= timeout)
-                .map(|(p, t)| lead_continues(m, &p, t_ns.saturating_sub(t) as f64 * 1e-9))
+            p.filter(|(_, t)| t_ns.saturating_sub(*t) <= timeout)
+                .is_some_and(|(p, t)| lead_continues(m, &p, t_ns.saturating_sub(t) as f64 * 1e-9))
         };
-        // A new object (none before it, or one it does not continue) is
-        // believed at its second report: a ghost from a random payload
-        // would otherwise be a stop point to brake for.
-        if follows(before) == Some(true) || follows(self.lead_candidate) == Some(true) {
+        // A new object (no track, or one it does not continue) is believed
+        // at its second report: a ghost from a random payload would
+        // otherwise be a stop point to brake for.
+        if follows(self.lead_track) || follows(self.lead_candidate) {
+            self.lead_track = Some((*m, t_ns));
             self.lead_candidate = None;
             true
         } else {
@@ -770,6 +770,35 @@ mod tests {
         assert!((n.cycle(155 * MS, 0.1, None).inputs.lead.unwrap().dist_m - 19.75).abs() < 1e-9);
         // Braking hard behind a lead braking hard continues the track.
         assert_eq!(send(&mut n, 19.5, 200), Verdict::Accepted);
+    }
+
+    #[test]
+    fn a_report_without_an_object_does_not_end_the_track() {
+        // A radar that drops the object for one frame: the next report
+        // continues the track and is believed at once.
+        let mut n = node();
+        n.on_frame(&lead(true, 40.0, -5.0, 0, 0));
+        assert_eq!(
+            n.on_frame(&lead(true, 39.75, -5.0, 1, 50 * MS)),
+            Verdict::Accepted
+        );
+        assert_eq!(
+            n.on_frame(&lead(false, 0.0, 0.0, 2, 100 * MS)),
+            Verdict::Accepted
+        );
+        assert_eq!(
+            n.on_frame(&lead(true, 39.25, -5.0, 3, 150 * MS)),
+            Verdict::Accepted
+        );
+        // Beyond the message's timeout (250 ms), the track is over.
+        assert_eq!(
+            n.on_frame(&lead(false, 0.0, 0.0, 4, 200 * MS)),
+            Verdict::Accepted
+        );
+        assert_eq!(
+            n.on_frame(&lead(true, 37.5, -5.0, 5, 500 * MS)),
+            Verdict::Rejected(RxKind::Implausible)
+        );
     }
 
     #[test]

@@ -546,12 +546,14 @@ pub fn write(
          frame is not learned from. The random-values row above: every such frame was rejected; three in a row (0.1 % of \
          frames at 10 %) leave WHEEL_SPEEDS stale for its 30 ms timeout, which is a WheelSpeedStale fault like lost frames.\n\n\
          A lead report is implausible when the lead's own speed (own plus relative speed) is below -3 m/s, or when it does \
-         not continue the last accepted report (its distance within 1 m of the one predicted from that report's distance and \
-         relative speed, plus the effect of 2 G of relative acceleration; its relative speed within 1 m/s plus 2 G times the \
-         time between) nor the last report that did not: a new object, at start, after no object, or a cut-in, is believed at \
-         its second report, 50 ms later, so that a ghost from a random payload is never a stop point to brake for. Each first \
+         not continue the track, the last accepted report with an object within the 250 ms timeout (its distance within 1 m \
+         of the one predicted from that report's distance and relative speed, plus the effect of 2 G of relative \
+         acceleration; its relative speed within 1 m/s plus 2 G times the time between), nor the last report that did not: a \
+         new object, at start, after the track timed out, or a cut-in, is believed at its second report, 50 ms later, so that \
+         a ghost from a random payload is never a stop point to brake for; a single report without an object (a dropout) \
+         does not end the track. Each first \
          report of a new object therefore counts once as implausible (the reference row's 1). In the LEAD_OBJECT random-values \
-         row, 11 ghosts were rejected and the command stayed at most 0.964 A (0.933 A in the reference); without the check \
+         row, 6 ghosts were rejected and the command stayed at most 0.967 A (0.933 A in the reference); without the check \
          the controller's own radar-jump logic kept the stop at 3.03 m, but the ghosts raised the command to 1.174 A \
          (measured once with the check disabled, not a row here). No sweep run rejects more than the first report."
     );
@@ -573,7 +575,7 @@ const INPUT_CLASSES: &str = "
 | a weights file with a weight beyond +-1e3, non-finite, the wrong shape, or not JSON | refused with a warning naming the weight; the shipped weights run instead, never feedback only in silence | `controller/src/network.rs` `weights_file_round_trip_and_rejections`; `daemon/src/weights.rs` `save_load_round_trip_and_corrupt_files_are_replaced`; `daemon/tests/bad_input.rs` `weights_text_never_panics_and_what_loads_is_finite` |
 | a CAN frame of the wrong length, a bad checksum, a repeated or jumping counter, a raw value beyond the DBC range | rejected, counted per message and kind in /can/rx and the summary, never reaches the controller; the cycle is not learned from | `can-defs` property tests; `controller/src/node.rs` `bad_frames_are_counted_per_message_and_change_nothing`; the checksum, counter and NaN rows above |
 | wheel speeds that pass E2E but cannot be the car's (spread, rate) | rejected as `implausible` | `controller/src/node.rs` `wheel_speeds_that_cannot_be_the_car_s_are_rejected_and_not_learned_from`, `of_random_wheel_speeds_that_pass_the_checksum_hardly_any_reach_the_controller`; the WHEEL_SPEEDS random-values row |
-| lead reports that pass E2E but cannot be a vehicle ahead (reversing, not continuing the track), a ghost | rejected as `implausible`; a new object believed at its second report | `controller/src/node.rs` `a_new_object_is_believed_at_its_second_report_and_a_ghost_never`, `a_cut_in_is_believed_at_its_second_report`, `a_lead_that_would_be_reversing_fast_is_rejected`, `of_random_lead_reports_that_pass_the_checksum_hardly_any_reach_the_controller`; the LEAD_OBJECT random-values row |
+| lead reports that pass E2E but cannot be a vehicle ahead (reversing, not continuing the track), a ghost | rejected as `implausible`; a new object believed at its second report | `controller/src/node.rs` `a_new_object_is_believed_at_its_second_report_and_a_ghost_never`, `a_cut_in_is_believed_at_its_second_report`, `a_report_without_an_object_does_not_end_the_track`, `a_lead_that_would_be_reversing_fast_is_rejected`, `of_random_lead_reports_that_pass_the_checksum_hardly_any_reach_the_controller`; the LEAD_OBJECT random-values row |
 | NaN, Inf and absurd values inside the process | a fallback command, a fault, weights kept finite | the table of direct inputs above; `controller/src/supervisor.rs` `output_is_clamped_and_slew_limited` |
 | a full bus (ENOBUFS, EAGAIN on send) | retried within the cycle, counted (`send_retries`, `send_failures`) | `daemon/src/control.rs` `a_full_queue_is_retried_within_the_cycle` and its neighbours; the full-load row above |
 | a log killed mid-write (SIGKILL, the watchdog) | read and replayed up to its last whole chunk, saying where it ended; the configuration and starting weights are in the first chunk | `daemon/tests/crash.rs` `kill_9_at_random_moments_leaves_readable_logs_and_whole_weights`, `a_kill_before_the_first_flush_leaves_a_felbrake_log_with_its_starting_weights`; `tests/package/run` (the watchdog and SIGKILL under systemd) |
