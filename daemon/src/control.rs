@@ -121,7 +121,7 @@ pub struct LoopReport {
     pub period: Percentiles,
     /// Log records dropped because the logger fell behind.
     pub log_dropped: u64,
-    /// Frames that could not be sent, retries included.
+    /// Frames that could not be sent, after their retries.
     pub send_failures: u64,
     /// Sends repeated because the transmit queue was full.
     pub send_retries: u64,
