@@ -29,22 +29,22 @@ fn config(dir: &Path) -> std::path::PathBuf {
     p
 }
 
-/// `felbrake run --sim step2 --realtime`, its stderr piped.
-fn spawn_realtime_step2(cfg: &Path, prefix: &str) -> std::process::Child {
-    Command::new(FELBRAKE)
-        .args([
-            "run",
-            "-c",
-            cfg.to_str().unwrap(),
-            "--sim",
-            "step2",
-            "--realtime",
-        ])
-        .args(["--log-prefix", prefix])
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap()
+/// `felbrake run --sim step2 --realtime` with `cfg`, its log files named
+/// after `prefix`; stdout dropped, stderr piped.
+fn realtime_step2(cfg: &Path, prefix: &str) -> Command {
+    let mut c = Command::new(FELBRAKE);
+    c.args([
+        "run",
+        "-c",
+        cfg.to_str().unwrap(),
+        "--sim",
+        "step2",
+        "--realtime",
+    ])
+    .args(["--log-prefix", prefix])
+    .stdout(Stdio::null())
+    .stderr(Stdio::piped());
+    c
 }
 
 #[test]
@@ -62,7 +62,7 @@ fn kill_9_at_random_moments_leaves_readable_logs_and_whole_weights() {
         x ^= x << 17;
         let ms = 300 + x % 2700;
         let prefix = format!("run{run}");
-        let mut child = spawn_realtime_step2(&cfg, &prefix);
+        let mut child = realtime_step2(&cfg, &prefix).spawn().unwrap();
         std::thread::sleep(Duration::from_millis(ms));
         child.kill().unwrap(); // SIGKILL
         let out = child.wait_with_output().unwrap();
@@ -143,18 +143,10 @@ fn a_full_disk_degrades_logging_not_the_loop_and_logging_recovers() {
     // The first file lands on /dev/full: every write fails with ENOSPC.
     std::os::unix::fs::symlink("/dev/full", log_dir.join("full-001.mcap")).unwrap();
     let report = dir.path().join("report.json");
-    let out = Command::new(FELBRAKE)
+    let out = realtime_step2(&cfg, "full")
         .args([
-            "run",
-            "-c",
-            cfg.to_str().unwrap(),
-            "--sim",
-            "step2",
-            "--realtime",
             "--max-cycles",
             "300",
-            "--log-prefix",
-            "full",
             "--report-json",
             report.to_str().unwrap(),
         ])
@@ -203,7 +195,7 @@ fn a_kill_before_the_first_flush_leaves_a_felbrake_log_with_its_starting_weights
     );
     let cfg = dir.path().join("felbrake.toml");
     std::fs::write(&cfg, text).unwrap();
-    let mut child = spawn_realtime_step2(&cfg, "early");
+    let mut child = realtime_step2(&cfg, "early").spawn().unwrap();
     std::thread::sleep(Duration::from_millis(800));
     child.kill().unwrap(); // SIGKILL
     child.wait().unwrap();

@@ -16,19 +16,19 @@ exec >"$R/vmtest.log" 2>&1
 fact() { echo "$1 $2" >>"$R/facts.txt"; echo "fact: $1 $2"; }
 say() { echo "== $(date +%T.%N | cut -c1-12) $*"; }
 prop() { systemctl show felbrake -p "$1" --value; }
+# since T0: seconds from T0 (a `date +%s.%N`) to now, to 0.1 s.
+since() { awk -v a="$1" -v b="$(date +%s.%N)" 'BEGIN { printf "%.1f\n", b - a }'; }
 # wait_for SECONDS COMMAND...: until COMMAND succeeds; prints the seconds taken.
 wait_for() {
-    local limit=$1 t0 now
+    local limit=$1 t0
     shift
     t0=$(date +%s.%N)
     while :; do
         if "$@" >/dev/null 2>&1; then
-            now=$(date +%s.%N)
-            awk -v a="$t0" -v b="$now" 'BEGIN { printf "%.1f\n", b - a }'
+            since "$t0"
             return 0
         fi
-        now=$(date +%s.%N)
-        if awk -v a="$t0" -v b="$now" -v l="$limit" 'BEGIN { exit !(b - a > l) }'; then
+        if awk -v s="$(since "$t0")" -v l="$limit" 'BEGIN { exit !(s > l) }'; then
             echo timeout
             return 1
         fi
@@ -36,7 +36,6 @@ wait_for() {
     done
 }
 active_with_new_pid() { [ "$(prop ActiveState)" = active ] && [ "$(prop MainPID)" != "$1" ] && [ "$(prop MainPID)" != 0 ]; }
-is_active() { [ "$(systemctl is-active "$1")" = active ]; }
 # process_facts PREFIX PID: who the process runs as, its threads' policies,
 # locked memory, capabilities.
 process_facts() {
@@ -108,7 +107,7 @@ say "systemctl enable --now felbrake"
 t0=$(date +%s.%N)
 systemctl enable --now felbrake
 fact start.rc $?
-fact start.s "$(awk -v a="$t0" -v b="$(date +%s.%N)" 'BEGIN { printf "%.1f\n", b - a }')"
+fact start.s "$(since "$t0")"
 fact start.active "$(prop ActiveState)/$(prop SubState)"
 fact start.enabled "$(systemctl is-enabled felbrake)"
 pid=$(prop MainPID)
@@ -120,7 +119,7 @@ fact run1.vplant_active "$(systemctl is-active felbrake-vplant@vcan0)"
 say "systemctl stop felbrake"
 t0=$(date +%s.%N)
 systemctl stop felbrake
-fact stop.s "$(awk -v a="$t0" -v b="$(date +%s.%N)" 'BEGIN { printf "%.1f\n", b - a }')"
+fact stop.s "$(since "$t0")"
 fact stop.result "$(prop Result)"
 fact stop.exit_status "$(prop ExecMainStatus)"
 fact stop.weights "$(stat -c %U:%s /var/lib/felbrake/weights.json 2>/dev/null || echo missing)"
