@@ -16,7 +16,7 @@ use std::path::Path;
 
 use can_defs::{BrakeCmd, BrakeCtrlStatus, Frame, Message};
 
-use crate::logread::LogFile;
+use crate::logread::{LogFile, LogReader};
 use crate::record::{FrameJson, schema_of, topic};
 
 /// A frame of a bus log, with its interface.
@@ -270,15 +270,56 @@ pub enum ConvertError {
     /// A frame record that does not parse.
     #[error("{0}")]
     Malformed(String),
+    /// The MCAP input.
+    #[error(transparent)]
+    Log(#[from] crate::logread::LogReadError),
+}
+
+/// How far back in log time a frame may come after a later one and still
+/// be put in its place: the logger writes a cycle's received frames after
+/// the previous cycle's command, so the file is in time order only to
+/// within a cycle or two.
+pub const REORDER_WINDOW_NS: u64 = 1_000_000_000;
+
+/// At most this many frames wait to be put in time order (bounding the
+/// memory of [`mcap_to_candump`] whatever the log's size); beyond, the
+/// earliest is written.
+pub const REORDER_MAX_FRAMES: usize = 1 << 16;
+
+/// What [`mcap_to_candump`] wrote.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct CandumpWritten {
+    /// Lines written.
+    pub frames: u64,
+    /// Frames that came later than [`REORDER_WINDOW_NS`] behind a frame
+    /// already written, so are out of time order in the output.
+    pub out_of_order: u64,
 }
 
 /// The frames of a felbrake MCAP log (`/can/rx` and `/can/tx`) as a
-/// candump log, in time order (the MCAP log time, wall clock).
-pub fn mcap_to_candump(log: &LogFile, iface: &str) -> Result<String, ConvertError> {
-    let ids = [log.channel_of(topic::CAN_RX), log.channel_of(topic::CAN_TX)];
-    let mut lines: Vec<(u64, usize, String)> = Vec::new();
-    for (k, m) in log.messages.iter().enumerate() {
-        if !ids.contains(&Some(m.channel_id)) {
+/// candump log, in time order (the MCAP log time, wall clock), streamed
+/// from `log` to `out` with a bounded reordering window.
+pub fn mcap_to_candump<R: std::io::Read, W: std::io::Write>(
+    log: &mut LogReader<R>,
+    iface: &str,
+    mut out: W,
+) -> Result<CandumpWritten, ConvertError> {
+    use std::cmp::Reverse;
+    let mut waiting: std::collections::BinaryHeap<Reverse<(u64, u64, String)>> =
+        std::collections::BinaryHeap::new();
+    let mut written = CandumpWritten::default();
+    let mut last_written_ns = 0u64;
+    let mut write = |line: (u64, u64, String), w: &mut CandumpWritten| {
+        if line.0 < last_written_ns {
+            w.out_of_order += 1;
+        }
+        last_written_ns = last_written_ns.max(line.0);
+        w.frames += 1;
+        writeln!(out, "{}", line.2)
+    };
+    let mut k = 0u64;
+    while let Some(m) = log.next_message()? {
+        if !matches!(log.topic_of(&m), Some(topic::CAN_RX | topic::CAN_TX)) {
             continue;
         }
         let j: FrameJson = serde_json::from_slice(&m.data)
@@ -286,15 +327,32 @@ pub fn mcap_to_candump(log: &LogFile, iface: &str) -> Result<String, ConvertErro
         let f = j
             .frame(m.log_time_ns)
             .map_err(|e| ConvertError::Malformed(format!("frame record {k}: {e}")))?;
-        lines.push((m.log_time_ns, k, format_line(m.log_time_ns, iface, &f)));
+        waiting.push(Reverse((
+            m.log_time_ns,
+            k,
+            format_line(m.log_time_ns, iface, &f),
+        )));
+        k += 1;
+        let horizon = m.log_time_ns.saturating_sub(REORDER_WINDOW_NS);
+        while let Some(Reverse(first)) = waiting.peek() {
+            if first.0 > horizon && waiting.len() <= REORDER_MAX_FRAMES {
+                break;
+            }
+            if let Some(Reverse(line)) = waiting.pop() {
+                write(line, &mut written)?;
+            }
+        }
     }
-    lines.sort_by_key(|(t, k, _)| (*t, *k));
-    let mut out = String::with_capacity(lines.len() * 40);
-    for (_, _, l) in lines {
-        out.push_str(&l);
-        out.push('\n');
+    while let Some(Reverse(line)) = waiting.pop() {
+        write(line, &mut written)?;
     }
-    Ok(out)
+    Ok(written)
+}
+
+/// A bus log's MCAP header names its writer `felbrake <version> convert`:
+/// a bus log is known by it at its start, before its metadata.
+pub fn is_buslog_library(library: &str) -> bool {
+    library.starts_with("felbrake ") && library.ends_with(" convert")
 }
 
 /// The metadata record that marks an MCAP file as a bus log.
@@ -425,16 +483,13 @@ pub fn candump_to_mcap<R: std::io::BufRead>(
 /// The frames of a bus log (or of any felbrake log's `/can/rx`), stamped
 /// with their `t_mono_ns`.
 pub fn rx_frames(log: &LogFile) -> Result<Vec<Frame>, ConvertError> {
-    let mut out = Vec::new();
-    for (k, m) in log.topic(topic::CAN_RX).enumerate() {
-        let j: FrameJson = serde_json::from_slice(&m.data)
-            .map_err(|e| ConvertError::Malformed(format!("/can/rx record {k}: {e}")))?;
-        out.push(
-            j.frame(j.t_mono_ns)
-                .map_err(|e| ConvertError::Malformed(format!("/can/rx record {k}: {e}")))?,
-        );
-    }
-    Ok(out)
+    log.topic(topic::CAN_RX)
+        .enumerate()
+        .map(|(k, m)| {
+            FrameJson::parse_mono(&m.data)
+                .map_err(|e| ConvertError::Malformed(format!("/can/rx record {k}: {e}")))
+        })
+        .collect()
 }
 
 #[cfg(test)]

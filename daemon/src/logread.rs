@@ -9,6 +9,12 @@
 //! decompresses to at most its declared size (itself bounded), and a chunk
 //! whose CRC does not match ends the file. Only the data section is read;
 //! the summary repeats it.
+//!
+//! [`LogReader`] streams: one record, or one chunk, at a time, so its
+//! memory is bounded by [`MAX_RECORD_BYTES`] plus [`MAX_CHUNK_BYTES`]
+//! (about 0.3 MiB for felbrake's own 128 KiB chunks) whatever the size of
+//! the file; `replay` and `convert` read through it. [`LogFile`] collects
+//! a whole file for the tests, plots and reports.
 
 use std::collections::BTreeMap;
 use std::io::Read;
@@ -33,8 +39,9 @@ pub enum LogReadError {
     NotAFile,
     /// Reading it would take more memory than the machine has available.
     #[error(
-        "a log of {size_mib} MiB needs about {need_mib} MiB of memory to read, and {available_mib} MiB \
-         are available (the reader holds the whole log; felbrake's logs rotate at log.max_file_mib, 256 by default)"
+        "a log of {size_mib} MiB needs about {need_mib} MiB of memory to read whole, and {available_mib} MiB \
+         are available (plot holds the whole log, replay and convert stream it; felbrake's logs rotate at \
+         log.max_file_mib, 256 by default)"
     )]
     TooLarge {
         /// Its size, MiB.
@@ -118,8 +125,14 @@ fn mem_available_bytes() -> Option<u64> {
 pub const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
 
 /// A chunk larger than this, decompressed, is refused (felbrake writes
-/// 128 KiB chunks).
-pub const MAX_CHUNK_BYTES: u64 = 256 << 20;
+/// 128 KiB chunks): with [`MAX_RECORD_BYTES`] it bounds what
+/// [`LogReader`] holds at once, whatever the file's size.
+pub const MAX_CHUNK_BYTES: u64 = 16 << 20;
+
+/// A record larger than this (a compressed chunk, a schema, the
+/// metadata) is refused as damage rather than read into memory; records
+/// felbrake does not use (indexes, attachments) are skipped unread.
+pub const MAX_RECORD_BYTES: u64 = 2 * MAX_CHUNK_BYTES;
 
 mod op {
     pub const HEADER: u8 = 0x01;
@@ -184,39 +197,23 @@ impl<'a> Body<'a> {
     }
 }
 
-/// Splits `buf` into records; returns them and, when the buffer ends in
-/// the middle of one, why.
-/// One record: its opcode, its body and its offset in the buffer read.
-type Record<'a> = (u8, &'a [u8], usize);
-
-/// The records of `buf`, and what cut the list short, if anything did.
-fn records(buf: &[u8]) -> (Vec<Record<'_>>, Option<String>) {
-    let mut out = Vec::new();
-    let mut rest = buf;
-    let mut at = 0usize;
-    while !rest.is_empty() {
-        if rest.len() < 9 {
-            return (out, Some(format!("a record header cut short at byte {at}")));
-        }
-        let opcode = rest[0];
-        let mut l = [0u8; 8];
-        l.copy_from_slice(&rest[1..9]);
-        let len = u64::from_le_bytes(l);
-        if len > (rest.len() - 9) as u64 {
-            return (
-                out,
-                Some(format!(
-                    "record 0x{opcode:02X} at byte {at} needs {len} bytes, {} remain",
-                    rest.len() - 9
-                )),
-            );
-        }
-        let len = len as usize;
-        out.push((opcode, &rest[9..9 + len], at));
-        rest = &rest[9 + len..];
-        at += 9 + len;
+/// The first record of `buf`: its opcode and body, or what cuts it short
+/// (`at`: where `buf` starts, for the message).
+fn split_record(buf: &[u8], at: usize) -> Result<(u8, &[u8]), String> {
+    if buf.len() < 9 {
+        return Err(format!("a record header cut short at byte {at}"));
     }
-    (out, None)
+    let opcode = buf[0];
+    let mut l = [0u8; 8];
+    l.copy_from_slice(&buf[1..9]);
+    let len = u64::from_le_bytes(l);
+    if len > (buf.len() - 9) as u64 {
+        return Err(format!(
+            "record 0x{opcode:02X} at byte {at} needs {len} bytes, {} remain",
+            buf.len() - 9
+        ));
+    }
+    Ok((opcode, &buf[9..9 + len as usize]))
 }
 
 fn decompress(compression: &str, data: &[u8], size: u64) -> Result<Vec<u8>, String> {
@@ -249,191 +246,41 @@ fn decompress(compression: &str, data: &[u8], size: u64) -> Result<Vec<u8>, Stri
 }
 
 impl LogFile {
-    /// Reads a file: its magic first, then, if the machine has the memory
-    /// for it ([`READ_MEMORY_FACTOR`] times its size), the rest.
+    /// Reads a file whole: its magic first, then, if the machine has the
+    /// memory for it ([`READ_MEMORY_FACTOR`] times its size), the rest.
+    /// Replay and convert stream instead, with [`LogReader`].
     pub fn read_path(path: &Path) -> Result<Self, LogReadError> {
-        let io = |source| LogReadError::Io {
-            path: path.display().to_string(),
-            source,
-        };
-        let mut f = std::fs::File::open(path).map_err(io)?;
-        let meta = f.metadata().map_err(io)?;
-        if !meta.is_file() {
-            return Err(LogReadError::NotAFile);
-        }
-        let mut magic = [0u8; MAGIC.len()];
-        if f.read_exact(&mut magic).is_err() || &magic != MAGIC {
-            return Err(LogReadError::NotMcap);
-        }
-        let need = meta.len().saturating_mul(READ_MEMORY_FACTOR);
+        let reader = LogReader::open(path)?;
+        let need = reader.len.saturating_mul(READ_MEMORY_FACTOR);
         if let Some(available) = mem_available_bytes()
             && need > available
         {
             return Err(LogReadError::TooLarge {
-                size_mib: meta.len() >> 20,
+                size_mib: reader.len >> 20,
                 need_mib: need >> 20,
                 available_mib: available >> 20,
             });
         }
-        let mut bytes = Vec::with_capacity(usize::try_from(meta.len()).unwrap_or(0));
-        bytes.extend_from_slice(&magic);
-        f.read_to_end(&mut bytes).map_err(io)?;
-        Self::read(&bytes)
+        Self::collect(reader)
     }
 
     /// Reads the bytes of a file.
     pub fn read(bytes: &[u8]) -> Result<Self, LogReadError> {
-        if !bytes.starts_with(MAGIC) {
-            return Err(LogReadError::NotMcap);
-        }
-        let mut out = Self::default();
-        let mut schemas: BTreeMap<u16, (String, String, Vec<u8>)> = BTreeMap::new();
-        // A file that ends with the magic was finished: its records fill
-        // what lies between the two magics, and a list cut short there is
-        // damage (a length field hit), not a crash.
-        let finished = bytes.len() >= 2 * MAGIC.len() && bytes.ends_with(MAGIC);
-        let end = if finished {
-            bytes.len() - MAGIC.len()
-        } else {
-            bytes.len()
-        };
-        let (recs, cut) = records(&bytes[MAGIC.len()..end]);
-        if let Some(c) = &cut
-            && finished
-        {
-            return Err(LogReadError::Damaged {
-                offset: MAGIC.len() + recs.last().map_or(0, |r| r.2 + 9 + r.1.len()),
-                reason: format!("a finished file whose records do not add up ({c})"),
-            });
-        }
-        let mut ended = false;
-        let mut trouble = None;
-        for (opcode, body, at) in recs {
-            let damaged = |reason: String| LogReadError::Damaged {
-                offset: MAGIC.len() + at,
-                reason,
-            };
-            match opcode {
-                op::CHUNK => {
-                    let inner = (|| {
-                        let mut b = Body(body);
-                        let (_start, _end) = (b.u64()?, b.u64()?);
-                        let size = b.u64()?;
-                        let crc = b.u32()?;
-                        let compression = b.string()?;
-                        let n = b.u64()?;
-                        let n = usize::try_from(n).map_err(|_| "a chunk too long".to_string())?;
-                        let data = b.take(n)?;
-                        let raw = decompress(&compression, data, size)?;
-                        if crc != 0 && crc32fast::hash(&raw) != crc {
-                            return Err("a chunk whose CRC does not match".to_string());
-                        }
-                        Ok(raw)
-                    })();
-                    // A chunk is written whole: one that is here complete
-                    // but does not check or parse was damaged after it was
-                    // written. That is an error, not a log that ends early.
-                    let raw = inner.map_err(damaged)?;
-                    let (inner_recs, inner_cut) = records(&raw);
-                    if let Some(c) = inner_cut {
-                        return Err(damaged(format!("inside a chunk, {c}")));
-                    }
-                    for (o, b, _) in inner_recs {
-                        out.record(o, b, &mut schemas)
-                            .map_err(|e| damaged(format!("inside a chunk, {e}")))?;
-                    }
-                }
-                op::DATA_END | op::FOOTER => {
-                    ended = true;
-                    break;
-                }
-                o => {
-                    if let Err(e) = out.record(o, body, &mut schemas) {
-                        trouble = Some(e);
-                        break;
-                    }
-                }
-            }
-        }
-        let n = out.messages.len();
-        let last = out
-            .messages
-            .last()
-            .map(|m| format!(" (last at log time {} ns)", m.log_time_ns))
-            .unwrap_or_default();
-        out.truncated = match (trouble, cut, ended) {
-            (Some(t), _, _) => Some(format!("{t}, after {n} messages{last}")),
-            (None, _, true) => None,
-            (None, Some(c), false) => Some(format!("{c}, after {n} messages{last}")),
-            (None, None, false) => Some(format!(
-                "the file ends without its summary, after {n} messages{last}"
-            )),
-        };
-        if out.channels.is_empty() && out.messages.is_empty() && out.truncated.is_some() {
-            return Err(LogReadError::Broken(out.truncated.unwrap_or_default()));
-        }
-        Ok(out)
+        Self::collect(LogReader::from_bytes(bytes)?)
     }
 
-    fn record(
-        &mut self,
-        opcode: u8,
-        body: &[u8],
-        schemas: &mut BTreeMap<u16, (String, String, Vec<u8>)>,
-    ) -> Result<(), String> {
-        let mut b = Body(body);
-        let what = |e: String| format!("record 0x{opcode:02X}: {e}");
-        match opcode {
-            op::HEADER => {
-                let _profile = b.string().map_err(what)?;
-                self.library = b.string().map_err(what)?;
-            }
-            op::SCHEMA => {
-                let id = b.u16().map_err(what)?;
-                let name = b.string().map_err(what)?;
-                let encoding = b.string().map_err(what)?;
-                let data = b.bytes32().map_err(what)?.to_vec();
-                schemas.insert(id, (name, encoding, data));
-            }
-            op::CHANNEL => {
-                let id = b.u16().map_err(what)?;
-                let schema_id = b.u16().map_err(what)?;
-                let topic = b.string().map_err(what)?;
-                let message_encoding = b.string().map_err(what)?;
-                let _meta = b.map().map_err(what)?;
-                let (schema_name, schema_encoding, schema) =
-                    schemas.get(&schema_id).cloned().unwrap_or_default();
-                self.channels.insert(
-                    id,
-                    ChannelInfo {
-                        topic,
-                        message_encoding,
-                        schema_name,
-                        schema_encoding,
-                        schema,
-                    },
-                );
-            }
-            op::MESSAGE => {
-                let channel_id = b.u16().map_err(what)?;
-                let _sequence = b.u32().map_err(what)?;
-                let log_time_ns = b.u64().map_err(what)?;
-                let _publish = b.u64().map_err(what)?;
-                self.messages.push(LogMessage {
-                    channel_id,
-                    log_time_ns,
-                    data: b.rest().to_vec(),
-                });
-            }
-            op::METADATA => {
-                let name = b.string().map_err(what)?;
-                let m = b.map().map_err(what)?;
-                self.metadata.push((name, m));
-            }
-            // Message indexes, attachments and the rest: not needed here.
-            _ => {}
+    fn collect<R: Read>(mut reader: LogReader<R>) -> Result<Self, LogReadError> {
+        let mut messages = Vec::new();
+        while let Some(m) = reader.next_message()? {
+            messages.push(m);
         }
-        Ok(())
+        Ok(Self {
+            library: reader.library,
+            channels: reader.channels,
+            metadata: reader.metadata,
+            messages,
+            truncated: reader.truncated,
+        })
     }
 
     /// The channel ID of a topic.
@@ -469,4 +316,416 @@ impl LogFile {
             .find(|(n, _)| n == name)
             .map(|(_, m)| m)
     }
+}
+
+/// A log read message by message (see the module doc for its memory
+/// bound). The header, channels and metadata fill in as they are met;
+/// felbrake writes them before its first message.
+#[derive(Debug)]
+pub struct LogReader<R> {
+    input: R,
+    /// The file, for errors.
+    name: String,
+    /// Bytes of the file (as it was when opened).
+    len: u64,
+    /// Where its records end: before the closing magic of a finished file.
+    end: u64,
+    /// It ends with the magic: a record cut short is damage, not a crash.
+    finished: bool,
+    /// Offset of the next top-level record from the file's start.
+    pos: u64,
+    /// The writer's `library` field.
+    pub library: String,
+    /// Channels by ID, as met so far.
+    pub channels: BTreeMap<u16, ChannelInfo>,
+    /// Metadata records, as met so far.
+    pub metadata: Vec<(String, BTreeMap<String, String>)>,
+    /// Once [`LogReader::next_message`] has returned None: where the file
+    /// ended early, if it did.
+    pub truncated: Option<String>,
+    schemas: BTreeMap<u16, (String, String, Vec<u8>)>,
+    /// The chunk being read, decompressed, and where in it.
+    chunk: Vec<u8>,
+    chunk_pos: usize,
+    chunk_at: u64,
+    done: bool,
+    messages: u64,
+    last_time_ns: Option<u64>,
+}
+
+impl LogReader<std::io::BufReader<std::fs::File>> {
+    /// Opens a file: a regular file, with the MCAP magic at its start.
+    pub fn open(path: &Path) -> Result<Self, LogReadError> {
+        use std::io::{Seek, SeekFrom};
+        let name = path.display().to_string();
+        let io = |source| LogReadError::Io {
+            path: name.clone(),
+            source,
+        };
+        let mut f = std::fs::File::open(path).map_err(io)?;
+        let meta = f.metadata().map_err(io)?;
+        if !meta.is_file() {
+            return Err(LogReadError::NotAFile);
+        }
+        let len = meta.len();
+        let mut magic = [0u8; MAGIC.len()];
+        if f.read_exact(&mut magic).is_err() || &magic != MAGIC {
+            return Err(LogReadError::NotMcap);
+        }
+        let mut finished = false;
+        if len >= 2 * MAGIC.len() as u64 {
+            f.seek(SeekFrom::End(-(MAGIC.len() as i64))).map_err(io)?;
+            let mut tail = [0u8; MAGIC.len()];
+            f.read_exact(&mut tail).map_err(io)?;
+            finished = &tail == MAGIC;
+            f.seek(SeekFrom::Start(MAGIC.len() as u64)).map_err(io)?;
+        }
+        Ok(Self::new(
+            std::io::BufReader::with_capacity(64 * 1024, f),
+            name,
+            len,
+            finished,
+        ))
+    }
+}
+
+impl<'a> LogReader<&'a [u8]> {
+    /// Reads the bytes of a file.
+    pub fn from_bytes(bytes: &'a [u8]) -> Result<Self, LogReadError> {
+        if !bytes.starts_with(MAGIC) {
+            return Err(LogReadError::NotMcap);
+        }
+        let finished = bytes.len() >= 2 * MAGIC.len() && bytes.ends_with(MAGIC);
+        Ok(Self::new(
+            &bytes[MAGIC.len()..],
+            "(bytes)".into(),
+            bytes.len() as u64,
+            finished,
+        ))
+    }
+}
+
+impl<R: Read> LogReader<R> {
+    /// `input` is positioned just after the opening magic.
+    fn new(input: R, name: String, len: u64, finished: bool) -> Self {
+        let magic = MAGIC.len() as u64;
+        Self {
+            input,
+            name,
+            len,
+            end: if finished { len - magic } else { len },
+            finished,
+            pos: magic,
+            library: String::new(),
+            channels: BTreeMap::new(),
+            metadata: Vec::new(),
+            truncated: None,
+            schemas: BTreeMap::new(),
+            chunk: Vec::new(),
+            chunk_pos: 0,
+            chunk_at: 0,
+            done: false,
+            messages: 0,
+            last_time_ns: None,
+        }
+    }
+
+    /// The file's size, bytes.
+    pub fn len(&self) -> u64 {
+        self.len
+    }
+
+    /// The file holds nothing beyond its magic.
+    pub fn is_empty(&self) -> bool {
+        self.len <= MAGIC.len() as u64
+    }
+
+    /// How far the reader has come, bytes from the file's start.
+    pub fn position(&self) -> u64 {
+        self.pos
+    }
+
+    /// The channel ID of a topic, among the channels met so far.
+    pub fn channel_of(&self, topic: &str) -> Option<u16> {
+        self.channels
+            .iter()
+            .find(|(_, c)| c.topic == topic)
+            .map(|(&id, _)| id)
+    }
+
+    /// A metadata record by name, among those met so far.
+    pub fn metadata_of(&self, name: &str) -> Option<&BTreeMap<String, String>> {
+        self.metadata
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, m)| m)
+    }
+
+    /// The topic of a message's channel.
+    pub fn topic_of(&self, m: &LogMessage) -> Option<&str> {
+        self.channels.get(&m.channel_id).map(|c| c.topic.as_str())
+    }
+
+    /// The next message, or None at the end (then [`Self::truncated`]
+    /// says whether the file ended early). A damaged record is an error;
+    /// reading after an error or the end returns None.
+    pub fn next_message(&mut self) -> Result<Option<LogMessage>, LogReadError> {
+        loop {
+            if self.chunk_pos < self.chunk.len() {
+                if let Some(m) = self.next_in_chunk()? {
+                    return Ok(Some(self.count(m)));
+                }
+                continue;
+            }
+            if self.done {
+                return Ok(None);
+            }
+            match self.next_top_level() {
+                Ok(Some(m)) => return Ok(Some(self.count(m))),
+                Ok(None) => {}
+                Err(e) => {
+                    self.done = true;
+                    self.chunk.clear();
+                    return Err(e);
+                }
+            }
+        }
+    }
+
+    fn count(&mut self, m: LogMessage) -> LogMessage {
+        self.messages += 1;
+        self.last_time_ns = Some(m.log_time_ns);
+        m
+    }
+
+    /// One record of the current chunk: a message, or None for another
+    /// kind of record.
+    fn next_in_chunk(&mut self) -> Result<Option<LogMessage>, LogReadError> {
+        let chunk = std::mem::take(&mut self.chunk);
+        let r = split_record(&chunk[self.chunk_pos..], self.chunk_pos).and_then(|(o, body)| {
+            self.chunk_pos += 9 + body.len();
+            self.record(o, body)
+        });
+        if self.chunk_pos < chunk.len() {
+            self.chunk = chunk;
+        } else {
+            self.chunk_pos = 0;
+        }
+        r.map_err(|e| LogReadError::Damaged {
+            offset: self.chunk_at as usize,
+            reason: format!("inside a chunk, {e}"),
+        })
+    }
+
+    /// The next top-level record: a message outside a chunk, or None after
+    /// reading another kind (a chunk opens it for [`Self::next_in_chunk`]).
+    fn next_top_level(&mut self) -> Result<Option<LogMessage>, LogReadError> {
+        let magic = MAGIC.len() as u64;
+        let at = self.pos;
+        let rel = at - magic;
+        let remain = self.end - at;
+        if remain == 0 {
+            return self.end_of_records(End::NoSummary);
+        }
+        if remain < 9 {
+            return self
+                .end_of_records(End::Cut(format!("a record header cut short at byte {rel}")));
+        }
+        let mut head = [0u8; 9];
+        self.read_exact(&mut head)?;
+        let opcode = head[0];
+        let mut l = [0u8; 8];
+        l.copy_from_slice(&head[1..9]);
+        let len = u64::from_le_bytes(l);
+        if len > remain - 9 {
+            return self.end_of_records(End::Cut(format!(
+                "record 0x{opcode:02X} at byte {rel} needs {len} bytes, {} remain",
+                remain - 9
+            )));
+        }
+        self.pos = at + 9 + len;
+        let damaged = |reason: String| LogReadError::Damaged {
+            offset: at as usize,
+            reason,
+        };
+        match opcode {
+            op::DATA_END | op::FOOTER => self.end_of_records(End::Data),
+            op::CHUNK | op::HEADER | op::SCHEMA | op::CHANNEL | op::MESSAGE | op::METADATA => {
+                if len > MAX_RECORD_BYTES {
+                    return Err(damaged(format!(
+                        "a record of {len} bytes (at most {MAX_RECORD_BYTES})"
+                    )));
+                }
+                let mut body = vec![0u8; len as usize];
+                self.read_exact(&mut body)?;
+                if opcode == op::CHUNK {
+                    // A chunk is written whole: one that is here complete
+                    // but does not check or parse was damaged after it was
+                    // written. That is an error, not a log that ends early.
+                    self.chunk = chunk_contents(&body).map_err(damaged)?;
+                    self.chunk_pos = 0;
+                    self.chunk_at = at;
+                    return Ok(None);
+                }
+                match self.record(opcode, &body) {
+                    Ok(m) => Ok(m),
+                    Err(trouble) => self.end_of_records(End::Unparsed(trouble)),
+                }
+            }
+            // Not an MCAP record (0x00 is reserved, 0x10..0x7F unassigned):
+            // damage, and a file of zeros is refused at its first record
+            // rather than walked nine bytes at a time.
+            0x00 | 0x10..=0x7F => Err(damaged(format!(
+                "opcode 0x{opcode:02X} is not an MCAP record"
+            ))),
+            // Message indexes, attachments and the rest: skipped unread.
+            _ => {
+                let skipped = std::io::copy(&mut (&mut self.input).take(len), &mut std::io::sink())
+                    .map_err(|source| self.io(source))?;
+                if skipped != len {
+                    return Err(self.io(std::io::ErrorKind::UnexpectedEof.into()));
+                }
+                Ok(None)
+            }
+        }
+    }
+
+    fn io(&self, source: std::io::Error) -> LogReadError {
+        LogReadError::Io {
+            path: self.name.clone(),
+            source,
+        }
+    }
+
+    fn read_exact(&mut self, buf: &mut [u8]) -> Result<(), LogReadError> {
+        self.input
+            .read_exact(buf)
+            .map_err(|source| LogReadError::Io {
+                path: self.name.clone(),
+                source,
+            })
+    }
+
+    /// The records end; how decides whether the file ended early.
+    fn end_of_records(&mut self, how: End) -> Result<Option<LogMessage>, LogReadError> {
+        self.done = true;
+        self.chunk.clear();
+        let n = self.messages;
+        let last = self
+            .last_time_ns
+            .map(|t| format!(" (last at log time {t} ns)"))
+            .unwrap_or_default();
+        self.truncated = match how {
+            End::Data => None,
+            // A finished file has all its records: one cut short there is
+            // damage (a length field hit), not a crash.
+            End::Cut(c) if self.finished => {
+                return Err(LogReadError::Damaged {
+                    offset: self.pos as usize,
+                    reason: format!("a finished file whose records do not add up ({c})"),
+                });
+            }
+            End::Cut(c) | End::Unparsed(c) => Some(format!("{c}, after {n} messages{last}")),
+            End::NoSummary => Some(format!(
+                "the file ends without its summary, after {n} messages{last}"
+            )),
+        };
+        if self.channels.is_empty() && n == 0 && self.truncated.is_some() {
+            return Err(LogReadError::Broken(
+                self.truncated.clone().unwrap_or_default(),
+            ));
+        }
+        Ok(None)
+    }
+
+    /// Takes one record in: a message is returned, the others are kept.
+    fn record(&mut self, opcode: u8, body: &[u8]) -> Result<Option<LogMessage>, String> {
+        let mut b = Body(body);
+        let what = |e: String| format!("record 0x{opcode:02X}: {e}");
+        match opcode {
+            op::HEADER => {
+                let _profile = b.string().map_err(what)?;
+                self.library = b.string().map_err(what)?;
+            }
+            op::SCHEMA => {
+                let id = b.u16().map_err(what)?;
+                let name = b.string().map_err(what)?;
+                let encoding = b.string().map_err(what)?;
+                let data = b.bytes32().map_err(what)?.to_vec();
+                self.schemas.insert(id, (name, encoding, data));
+            }
+            op::CHANNEL => {
+                let id = b.u16().map_err(what)?;
+                let schema_id = b.u16().map_err(what)?;
+                let topic = b.string().map_err(what)?;
+                let message_encoding = b.string().map_err(what)?;
+                let _meta = b.map().map_err(what)?;
+                let (schema_name, schema_encoding, schema) =
+                    self.schemas.get(&schema_id).cloned().unwrap_or_default();
+                self.channels.insert(
+                    id,
+                    ChannelInfo {
+                        topic,
+                        message_encoding,
+                        schema_name,
+                        schema_encoding,
+                        schema,
+                    },
+                );
+            }
+            op::MESSAGE => {
+                let channel_id = b.u16().map_err(what)?;
+                let _sequence = b.u32().map_err(what)?;
+                let log_time_ns = b.u64().map_err(what)?;
+                let _publish = b.u64().map_err(what)?;
+                return Ok(Some(LogMessage {
+                    channel_id,
+                    log_time_ns,
+                    data: b.rest().to_vec(),
+                }));
+            }
+            op::METADATA => {
+                let name = b.string().map_err(what)?;
+                let m = b.map().map_err(what)?;
+                self.metadata.push((name, m));
+            }
+            _ => {}
+        }
+        Ok(None)
+    }
+}
+
+/// How the records of a file end.
+enum End {
+    /// At the data end record or the footer: read whole.
+    Data,
+    /// At the end of the file, without its summary (killed between chunks).
+    NoSummary,
+    /// In the middle of a record.
+    Cut(String),
+    /// At a record that does not parse.
+    Unparsed(String),
+}
+
+/// A chunk record's contents, decompressed and checked against its CRC.
+fn chunk_contents(body: &[u8]) -> Result<Vec<u8>, String> {
+    let mut b = Body(body);
+    let (_start, _end) = (b.u64()?, b.u64()?);
+    let size = b.u64()?;
+    let crc = b.u32()?;
+    let compression = b.string()?;
+    let n = b.u64()?;
+    let n = usize::try_from(n).map_err(|_| "a chunk too long".to_string())?;
+    let data = b.take(n)?;
+    let raw = decompress(&compression, data, size)?;
+    if crc != 0 && crc32fast::hash(&raw) != crc {
+        return Err("a chunk whose CRC does not match".to_string());
+    }
+    // Its records must add up: a chunk cut inside is damage.
+    let mut at = 0;
+    while at < raw.len() {
+        let (_, body) = split_record(&raw[at..], at).map_err(|c| format!("inside a chunk, {c}"))?;
+        at += 9 + body.len();
+    }
+    Ok(raw)
 }

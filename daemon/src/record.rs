@@ -460,6 +460,13 @@ impl FrameJson {
         }
         Ok(Frame::new(self.id, &self.data, t_ns))
     }
+
+    /// A frame record's payload as the frame, stamped with its
+    /// `t_mono_ns` (how a bus log and the replay time received frames).
+    pub fn parse_mono(data: &[u8]) -> Result<Frame, String> {
+        let j: Self = serde_json::from_slice(data).map_err(|e| e.to_string())?;
+        j.frame(j.t_mono_ns)
+    }
 }
 
 /// `/controller/weights`.

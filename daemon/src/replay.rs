@@ -12,8 +12,11 @@
 use can_defs::{BrakeCmd, Frame, Message};
 use controller::{ControlNode, Controller, ControllerConfig, Network, NodeConfig};
 
+use std::collections::{BTreeMap, VecDeque};
+use std::path::{Path, PathBuf};
+
 use crate::config::Config;
-use crate::logread::LogFile;
+use crate::logread::{LogFile, LogMessage, LogReadError, LogReader};
 use crate::record::{CycleJson, CycleLog, FrameJson, WeightsJson, WeightsReason, topic};
 
 /// Why a log cannot be replayed.
@@ -28,6 +31,14 @@ pub enum ReplayError {
     /// No cycle to replay.
     #[error("the log holds no control cycle{0}")]
     Empty(String),
+    /// A file of the run could not be read.
+    #[error("{path}: {source}")]
+    Read {
+        /// The file.
+        path: String,
+        /// Why.
+        source: LogReadError,
+    },
 }
 
 /// When a cycle ran and what the loop around the controller saw: what the
@@ -90,7 +101,222 @@ pub struct LoggedCycle {
     pub logged: Option<(CycleJson, Vec<u8>)>,
 }
 
-/// A felbrake recording, ready to replay.
+/// What a felbrake log starts with: the run's configuration and weights.
+#[derive(Debug, Clone)]
+pub struct RunHead {
+    /// The effective configuration of the run.
+    pub config: Config,
+    /// The weights at the start of the run.
+    pub initial: Network,
+    /// The run's configuration text, as given.
+    pub config_toml: String,
+}
+
+/// The configuration of a felbrake log, from its writer and metadata (the
+/// weights come later, with the messages).
+fn log_config(
+    library: &str,
+    meta: Option<&BTreeMap<String, String>>,
+) -> Result<(Config, String), ReplayError> {
+    if !library.starts_with("felbrake") {
+        return Err(ReplayError::NotFelbrake(format!(
+            "written by {:?}, not felbrake",
+            if library.is_empty() {
+                "an unnamed program"
+            } else {
+                library
+            }
+        )));
+    }
+    let meta =
+        meta.ok_or_else(|| ReplayError::NotFelbrake("no felbrake.config metadata".into()))?;
+    if meta.get("file_part").is_some_and(|p| p != "1") {
+        return Err(ReplayError::NotFelbrake(
+            "this is not the first part of its run; replay from the first part (…-001.mcap) on"
+                .into(),
+        ));
+    }
+    let config: Config = meta
+        .get("effective")
+        .ok_or_else(|| {
+            ReplayError::NotFelbrake("no effective configuration in the metadata".into())
+        })
+        .and_then(|e| {
+            serde_json::from_str(e)
+                .map_err(|e| ReplayError::Malformed(format!("the logged configuration: {e}")))
+        })?;
+    Ok((config, meta.get("toml").cloned().unwrap_or_default()))
+}
+
+/// The topics a replay reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Topic {
+    /// `/control/cycle`.
+    Cycle,
+    /// `/can/rx`.
+    Rx,
+    /// `/can/tx`.
+    Tx,
+    /// `/controller/weights`.
+    Weights,
+    /// Anything else.
+    Other,
+}
+
+impl Topic {
+    /// The topic of a channel name.
+    pub fn of(name: Option<&str>) -> Self {
+        match name {
+            Some(topic::CYCLE) => Self::Cycle,
+            Some(topic::CAN_RX) => Self::Rx,
+            Some(topic::CAN_TX) => Self::Tx,
+            Some(topic::WEIGHTS) => Self::Weights,
+            _ => Self::Other,
+        }
+    }
+}
+
+/// Builds the cycles of a felbrake log from its messages in file order:
+/// each `/control/cycle` record closes a cycle with the frames read and the
+/// command sent before it.
+#[derive(Debug, Default)]
+struct Assembler {
+    rx: Vec<Frame>,
+    rx_status: Vec<String>,
+    cmd: Option<Vec<u8>>,
+    initial: Option<Network>,
+    cycles: u64,
+}
+
+impl Assembler {
+    fn push(&mut self, topic: Topic, m: LogMessage) -> Result<Option<LoggedCycle>, ReplayError> {
+        let bad = |what: &str, e: serde_json::Error| {
+            ReplayError::Malformed(format!("{what} after cycle {}: {e}", self.cycles))
+        };
+        match topic {
+            Topic::Rx => {
+                let j: FrameJson =
+                    serde_json::from_slice(&m.data).map_err(|e| bad("a /can/rx frame", e))?;
+                self.rx
+                    .push(j.frame(j.t_mono_ns).map_err(ReplayError::Malformed)?);
+                self.rx_status.push(j.status);
+            }
+            Topic::Tx => {
+                let j: FrameJson =
+                    serde_json::from_slice(&m.data).map_err(|e| bad("a /can/tx frame", e))?;
+                if j.id == BrakeCmd::ID {
+                    self.cmd = Some(j.data);
+                }
+            }
+            Topic::Weights if self.initial.is_none() => {
+                let w: WeightsJson =
+                    serde_json::from_slice(&m.data).map_err(|e| bad("the weights", e))?;
+                if w.reason == WeightsReason::Start {
+                    self.initial = Some(w.network().map_err(|e| {
+                        ReplayError::Malformed(format!("the initial weights: {e}"))
+                    })?);
+                }
+            }
+            Topic::Cycle => {
+                let cycle: CycleJson = serde_json::from_slice(&m.data)
+                    .map_err(|e| bad("a /control/cycle record", e))?;
+                self.cycles += 1;
+                return Ok(Some(LoggedCycle {
+                    rx: std::mem::take(&mut self.rx),
+                    rx_status: std::mem::take(&mut self.rx_status),
+                    cmd: self.cmd.take(),
+                    timing: CycleTiming::of(&cycle),
+                    logged: Some((cycle, m.data)),
+                }));
+            }
+            Topic::Weights | Topic::Other => {}
+        }
+        Ok(None)
+    }
+
+    fn initial(&self) -> Result<Network, ReplayError> {
+        self.initial.ok_or_else(|| {
+            ReplayError::NotFelbrake("no initial weights on /controller/weights".into())
+        })
+    }
+}
+
+/// Groups the frames of a bus log into cycles of the configured period
+/// from the first frame on, each cycle taking the frames received up to
+/// its time.
+#[derive(Debug)]
+struct BusGrouper {
+    period_ns: u64,
+    /// The end of the open cycle (None before the first frame).
+    t_ns: Option<u64>,
+    last_ns: u64,
+    index: u64,
+    open: Vec<Frame>,
+}
+
+impl BusGrouper {
+    fn new(period_ns: u64) -> Self {
+        Self {
+            period_ns,
+            t_ns: None,
+            last_ns: 0,
+            index: 0,
+            open: Vec::new(),
+        }
+    }
+
+    /// Takes a frame in; cycles that end before it go to `out`.
+    fn push(&mut self, f: Frame, out: &mut VecDeque<LoggedCycle>) {
+        if !crate::bus::RX_IDS.contains(&f.id) {
+            return;
+        }
+        let mut t = self.t_ns.unwrap_or(f.t_ns.saturating_add(self.period_ns));
+        while f.t_ns > t {
+            out.push_back(self.close(t));
+            t = t.saturating_add(self.period_ns);
+        }
+        self.t_ns = Some(t);
+        self.last_ns = f.t_ns;
+        self.open.push(f);
+    }
+
+    /// The cycles up to one period past the last frame.
+    fn finish(&mut self, out: &mut VecDeque<LoggedCycle>) {
+        let Some(mut t) = self.t_ns.take() else {
+            return;
+        };
+        while t <= self.last_ns.saturating_add(self.period_ns) {
+            out.push_back(self.close(t));
+            t = t.saturating_add(self.period_ns);
+        }
+    }
+
+    fn close(&mut self, t: u64) -> LoggedCycle {
+        let c = LoggedCycle {
+            rx: std::mem::take(&mut self.open),
+            rx_status: Vec::new(),
+            cmd: None,
+            timing: CycleTiming {
+                index: self.index,
+                t_mono_ns: t,
+                t_wall_ns: t,
+                dt_s: self.period_ns as f64 * 1e-9,
+                io_fault: None,
+                wake_latency_ns: 0,
+                compute_ns: 0,
+                overrun: false,
+                missed_deadlines: 0,
+                log_dropped: 0,
+            },
+            logged: None,
+        };
+        self.index += 1;
+        c
+    }
+}
+
+/// A felbrake recording held whole, ready to replay (the tests' form; the
+/// command line streams with [`CycleStream`]).
 #[derive(Debug, Clone)]
 pub struct Recording {
     /// The effective configuration of the run.
@@ -115,107 +341,25 @@ impl Recording {
         let first = files
             .first()
             .ok_or_else(|| ReplayError::Empty(" (no file)".into()))?;
-        if !first.library.starts_with("felbrake") {
-            return Err(ReplayError::NotFelbrake(format!(
-                "written by {:?}, not felbrake",
-                if first.library.is_empty() {
-                    "an unnamed program"
-                } else {
-                    first.library.as_str()
-                }
-            )));
-        }
-        let meta = first
-            .metadata_of("felbrake.config")
-            .ok_or_else(|| ReplayError::NotFelbrake("no felbrake.config metadata".into()))?;
-        if meta.get("file_part").is_some_and(|p| p != "1") {
-            return Err(ReplayError::NotFelbrake(
-                "this is not the first part of its run; replay from the first part (…-001.mcap) on"
-                    .into(),
-            ));
-        }
-        let config: Config = meta
-            .get("effective")
-            .ok_or_else(|| {
-                ReplayError::NotFelbrake("no effective configuration in the metadata".into())
-            })
-            .and_then(|e| {
-                serde_json::from_str(e)
-                    .map_err(|e| ReplayError::Malformed(format!("the logged configuration: {e}")))
-            })?;
-        let config_toml = meta.get("toml").cloned().unwrap_or_default();
-
-        let mut initial = None;
+        let (config, config_toml) =
+            log_config(&first.library, first.metadata_of("felbrake.config"))?;
+        let mut asm = Assembler::default();
         let mut cycles = Vec::new();
-        let mut rx = Vec::new();
-        let mut rx_status = Vec::new();
-        let mut cmd = None;
         let mut truncated = None;
         for f in files {
-            let id = |t| f.channel_of(t);
-            let (c_cycle, c_rx, c_tx, c_w) = (
-                id(topic::CYCLE),
-                id(topic::CAN_RX),
-                id(topic::CAN_TX),
-                id(topic::WEIGHTS),
-            );
-            if c_cycle.is_none() {
-                return Err(ReplayError::NotFelbrake(format!(
-                    "no {} channel",
-                    topic::CYCLE
-                )));
-            }
+            require_cycle_channel(f.channel_of(topic::CYCLE))?;
             for m in &f.messages {
-                let ch = Some(m.channel_id);
-                let bad = |what: &str, e: serde_json::Error| {
-                    ReplayError::Malformed(format!("{what} after cycle {}: {e}", cycles.len()))
-                };
-                if ch == c_rx {
-                    let j: FrameJson =
-                        serde_json::from_slice(&m.data).map_err(|e| bad("a /can/rx frame", e))?;
-                    rx.push(j.frame(j.t_mono_ns).map_err(ReplayError::Malformed)?);
-                    rx_status.push(j.status);
-                } else if ch == c_tx {
-                    let j: FrameJson =
-                        serde_json::from_slice(&m.data).map_err(|e| bad("a /can/tx frame", e))?;
-                    if j.id == BrakeCmd::ID {
-                        cmd = Some(j.data);
-                    }
-                } else if ch == c_w && initial.is_none() {
-                    let w: WeightsJson =
-                        serde_json::from_slice(&m.data).map_err(|e| bad("the weights", e))?;
-                    if w.reason == WeightsReason::Start {
-                        initial = Some(w.network().map_err(|e| {
-                            ReplayError::Malformed(format!("the initial weights: {e}"))
-                        })?);
-                    }
-                } else if ch == c_cycle {
-                    let cycle: CycleJson = serde_json::from_slice(&m.data)
-                        .map_err(|e| bad("a /control/cycle record", e))?;
-                    cycles.push(LoggedCycle {
-                        rx: std::mem::take(&mut rx),
-                        rx_status: std::mem::take(&mut rx_status),
-                        cmd: cmd.take(),
-                        timing: CycleTiming::of(&cycle),
-                        logged: Some((cycle, m.data.clone())),
-                    });
-                }
+                let t = Topic::of(f.channels.get(&m.channel_id).map(|c| c.topic.as_str()));
+                cycles.extend(asm.push(t, m.clone())?);
             }
             if let Some(t) = &f.truncated {
                 truncated = Some(t.clone());
                 break;
             }
         }
-        let initial = initial.ok_or_else(|| {
-            ReplayError::NotFelbrake("no initial weights on /controller/weights".into())
-        })?;
+        let initial = asm.initial()?;
         if cycles.is_empty() {
-            return Err(ReplayError::Empty(
-                truncated
-                    .as_ref()
-                    .map(|t| format!(" ({t})"))
-                    .unwrap_or_default(),
-            ));
+            return Err(no_cycle(truncated.as_deref()));
         }
         let dropped = cycles.last().map_or(0, |c| c.timing.log_dropped);
         Ok(Self {
@@ -227,9 +371,7 @@ impl Recording {
             config_toml,
         })
     }
-}
 
-impl Recording {
     /// A recording made of bus frames alone (a candump log converted to
     /// MCAP): the frames felbrake reads are grouped into cycles of the
     /// configured period from the first frame on, each cycle taking the
@@ -239,50 +381,19 @@ impl Recording {
         config: Config,
         initial: Network,
     ) -> Result<Self, ReplayError> {
-        let period = config.period_ns();
-        let rx: Vec<Frame> = frames
-            .iter()
-            .copied()
-            .filter(|f| crate::bus::RX_IDS.contains(&f.id))
-            .collect();
-        let (Some(first), Some(last)) = (rx.first(), rx.last()) else {
+        let mut g = BusGrouper::new(config.period_ns());
+        let mut out = VecDeque::new();
+        for f in frames {
+            g.push(*f, &mut out);
+        }
+        g.finish(&mut out);
+        if out.is_empty() {
             return Err(ReplayError::Empty(" (no frame that felbrake reads)".into()));
-        };
-        let (t0, t_end) = (first.t_ns, last.t_ns);
-        let mut cycles = Vec::new();
-        let mut k = 0usize;
-        let mut t = t0 + period;
-        let mut index = 0u64;
-        while t <= t_end + period {
-            let start = k;
-            while k < rx.len() && rx[k].t_ns <= t {
-                k += 1;
-            }
-            cycles.push(LoggedCycle {
-                rx: rx[start..k].to_vec(),
-                rx_status: Vec::new(),
-                cmd: None,
-                timing: CycleTiming {
-                    index,
-                    t_mono_ns: t,
-                    t_wall_ns: t,
-                    dt_s: period as f64 * 1e-9,
-                    io_fault: None,
-                    wake_latency_ns: 0,
-                    compute_ns: 0,
-                    overrun: false,
-                    missed_deadlines: 0,
-                    log_dropped: 0,
-                },
-                logged: None,
-            });
-            index += 1;
-            t += period;
         }
         Ok(Self {
             config,
             initial,
-            cycles,
+            cycles: out.into(),
             truncated: None,
             dropped: 0,
             config_toml: String::new(),
@@ -294,6 +405,228 @@ impl Recording {
         self.cycles
             .iter()
             .filter_map(|c| c.logged.as_ref().map(|(j, _)| j))
+    }
+}
+
+fn require_cycle_channel(id: Option<u16>) -> Result<(), ReplayError> {
+    match id {
+        Some(_) => Ok(()),
+        None => Err(ReplayError::NotFelbrake(format!(
+            "no {} channel",
+            topic::CYCLE
+        ))),
+    }
+}
+
+fn no_cycle(truncated: Option<&str>) -> ReplayError {
+    ReplayError::Empty(truncated.map(|t| format!(" ({t})")).unwrap_or_default())
+}
+
+/// The messages of consecutive log files, read one at a time.
+#[derive(Debug)]
+struct Messages {
+    reader: LogReader<std::io::BufReader<std::fs::File>>,
+    path: PathBuf,
+    /// The first message, read to learn the head.
+    first: Option<LogMessage>,
+    rest: VecDeque<PathBuf>,
+    /// Each file must have a `/control/cycle` channel.
+    felbrake: bool,
+    truncated: Option<String>,
+    done: bool,
+}
+
+impl Messages {
+    fn open(paths: &[PathBuf]) -> Result<Self, ReplayError> {
+        let (path, rest) = paths
+            .split_first()
+            .ok_or_else(|| ReplayError::Empty(" (no file)".into()))?;
+        let mut reader = open_log(path)?;
+        let first = reader.next_message().map_err(|e| read_error(path, e))?;
+        Ok(Self {
+            reader,
+            path: path.clone(),
+            first,
+            rest: rest.iter().cloned().collect(),
+            felbrake: false,
+            truncated: None,
+            done: false,
+        })
+    }
+
+    fn next(&mut self) -> Result<Option<(Topic, LogMessage)>, ReplayError> {
+        loop {
+            if self.done {
+                return Ok(None);
+            }
+            let m = match self.first.take() {
+                Some(m) => Some(m),
+                None => self
+                    .reader
+                    .next_message()
+                    .map_err(|e| read_error(&self.path, e))?,
+            };
+            if let Some(m) = m {
+                return Ok(Some((Topic::of(self.reader.topic_of(&m)), m)));
+            }
+            if self.felbrake {
+                require_cycle_channel(self.reader.channel_of(topic::CYCLE))?;
+            }
+            if let Some(t) = self.reader.truncated.take() {
+                self.truncated = Some(t);
+                self.done = true;
+                return Ok(None);
+            }
+            match self.rest.pop_front() {
+                Some(p) => {
+                    self.reader = open_log(&p)?;
+                    self.path = p;
+                }
+                None => self.done = true,
+            }
+        }
+    }
+}
+
+fn open_log(path: &Path) -> Result<LogReader<std::io::BufReader<std::fs::File>>, ReplayError> {
+    LogReader::open(path).map_err(|e| read_error(path, e))
+}
+
+fn read_error(path: &Path, source: LogReadError) -> ReplayError {
+    ReplayError::Read {
+        path: path.display().to_string(),
+        source,
+    }
+}
+
+/// A recording read cycle by cycle from its files: memory bounded by one
+/// chunk and one cycle, whatever the length of the run. A felbrake log
+/// replays against what it logged; a bus log (a candump log converted to
+/// MCAP) is grouped into cycles as [`Recording::from_bus_frames`] does.
+#[derive(Debug)]
+pub struct CycleStream {
+    messages: Messages,
+    /// The run's configuration and weights (a bus log's: the defaults, or
+    /// what the caller gives [`CycleStream::open`]).
+    pub head: RunHead,
+    /// A bus log: nothing to compare against.
+    pub bus_log: bool,
+    assembler: Assembler,
+    grouper: BusGrouper,
+    ready: VecDeque<LoggedCycle>,
+    cycles: u64,
+    dropped: u64,
+}
+
+/// A felbrake log holds its starting weights before its first cycles; a
+/// log without them within this many cycles is not one to replay.
+const CYCLES_BEFORE_WEIGHTS: usize = 64;
+
+impl CycleStream {
+    /// Opens the files of a run (first part first). For a bus log,
+    /// `bus_head` gives the configuration and weights to run with.
+    pub fn open(
+        paths: &[PathBuf],
+        bus_head: impl FnOnce() -> RunHead,
+    ) -> Result<Self, ReplayError> {
+        let mut messages = Messages::open(paths)?;
+        // A bus log's metadata comes at its end (the interfaces are known
+        // only then); its writer names itself at the start.
+        let r = &messages.reader;
+        let bus_log = r.metadata_of(crate::candump::BUSLOG_METADATA).is_some()
+            || crate::candump::is_buslog_library(&r.library);
+        let head = if bus_log {
+            bus_head()
+        } else {
+            let (config, config_toml) = log_config(
+                &messages.reader.library,
+                messages.reader.metadata_of("felbrake.config"),
+            )?;
+            messages.felbrake = true;
+            RunHead {
+                config,
+                // Until the logged weights are read, just below.
+                initial: Network::random(0),
+                config_toml,
+            }
+        };
+        let mut s = Self {
+            grouper: BusGrouper::new(head.config.period_ns()),
+            messages,
+            head,
+            bus_log,
+            assembler: Assembler::default(),
+            ready: VecDeque::new(),
+            cycles: 0,
+            dropped: 0,
+        };
+        if !bus_log {
+            while s.assembler.initial.is_none() && s.ready.len() <= CYCLES_BEFORE_WEIGHTS {
+                if !s.fill()? {
+                    break;
+                }
+            }
+            s.head.initial = s.assembler.initial()?;
+        }
+        Ok(s)
+    }
+
+    /// Reads messages until a cycle is ready; false at the end.
+    fn fill(&mut self) -> Result<bool, ReplayError> {
+        while self.ready.is_empty() {
+            let Some((topic, m)) = self.messages.next()? else {
+                if self.bus_log {
+                    self.grouper.finish(&mut self.ready);
+                }
+                return Ok(!self.ready.is_empty());
+            };
+            if self.bus_log {
+                if topic == Topic::Rx {
+                    let f = FrameJson::parse_mono(&m.data)
+                        .map_err(|e| ReplayError::Malformed(format!("a /can/rx record: {e}")))?;
+                    self.grouper.push(f, &mut self.ready);
+                }
+            } else if let Some(c) = self.assembler.push(topic, m)? {
+                self.ready.push_back(c);
+            }
+        }
+        Ok(true)
+    }
+
+    /// The next cycle, or None at the end of the run.
+    pub fn next_cycle(&mut self) -> Result<Option<LoggedCycle>, ReplayError> {
+        if self.ready.is_empty() && !self.fill()? {
+            if self.cycles == 0 {
+                return Err(if self.bus_log {
+                    ReplayError::Empty(" (no frame that felbrake reads)".into())
+                } else {
+                    no_cycle(self.messages.truncated.as_deref())
+                });
+            }
+            return Ok(None);
+        }
+        let c = self.ready.pop_front();
+        if let Some(c) = &c {
+            self.cycles += 1;
+            self.dropped = c.timing.log_dropped;
+        }
+        Ok(c)
+    }
+
+    /// Cycles returned so far.
+    pub fn cycles(&self) -> u64 {
+        self.cycles
+    }
+
+    /// Once at the end: where the log ended early, if it did.
+    pub fn truncated(&self) -> Option<&str> {
+        self.messages.truncated.as_deref()
+    }
+
+    /// Records the daemon had dropped by the last cycle read: a log with
+    /// drops cannot replay exactly.
+    pub fn dropped(&self) -> u64 {
+        self.dropped
     }
 }
 
@@ -360,23 +693,31 @@ pub struct ReplayedCycle<'a> {
     pub updates: u64,
 }
 
-/// Replays `rec`, calling `each` after every cycle; returns the first
-/// divergence from the log (for a what-if, differences are the point and
-/// the first one is only informative).
-pub fn replay(
-    rec: &Recording,
-    w: &WhatIf,
-    mut each: impl FnMut(&ReplayedCycle<'_>),
-) -> Option<Divergence> {
-    let mut ccfg = w.controller.unwrap_or(rec.config.controller);
-    if let Some(l) = w.learning {
-        ccfg.learning = l;
+/// The replaying controller, one logged cycle at a time.
+#[derive(Debug)]
+pub struct Replayer {
+    node: ControlNode,
+    first: Option<Divergence>,
+}
+
+impl Replayer {
+    /// A controller as the run's head says, changed as `w` says.
+    pub fn new(head: &RunHead, w: &WhatIf) -> Self {
+        let mut ccfg = w.controller.unwrap_or(head.config.controller);
+        if let Some(l) = w.learning {
+            ccfg.learning = l;
+        }
+        let ncfg = w.can_rx.unwrap_or(head.config.can_rx);
+        let net = w.weights.unwrap_or(head.initial);
+        Self {
+            node: ControlNode::new(Controller::with_network(ccfg, net), ncfg),
+            first: None,
+        }
     }
-    let ncfg = w.can_rx.unwrap_or(rec.config.can_rx);
-    let net = w.weights.unwrap_or(rec.initial);
-    let mut node = ControlNode::new(Controller::with_network(ccfg, net), ncfg);
-    let mut first: Option<Divergence> = None;
-    for lc in &rec.cycles {
+
+    /// Replays one cycle.
+    pub fn step<'a>(&mut self, lc: &'a LoggedCycle) -> ReplayedCycle<'a> {
+        let node = &mut self.node;
         let c = &lc.timing;
         let verdicts: Vec<_> = lc.rx.iter().map(|f| node.on_frame(f)).collect();
         let out = node.cycle(c.t_mono_ns, c.dt_s, c.io_fault);
@@ -395,19 +736,44 @@ pub fn replay(
             log_dropped: c.log_dropped,
         };
         let json = CycleJson::from_log(&log);
-        if first.is_none() {
-            first = compare_rx(lc, &verdicts).or_else(|| compare(lc, &json, out.cmd.payload()));
+        if self.first.is_none() {
+            self.first =
+                compare_rx(lc, &verdicts).or_else(|| compare(lc, &json, out.cmd.payload()));
         }
-        each(&ReplayedCycle {
+        ReplayedCycle {
             logged: lc,
             log,
             json,
             verdicts,
             params: node.controller().network().params(),
             updates: node.controller().updates(),
-        });
+        }
     }
-    first
+
+    /// The first difference from the log so far (for a what-if,
+    /// differences are the point and the first one is only informative).
+    pub fn divergence(&self) -> Option<&Divergence> {
+        self.first.as_ref()
+    }
+}
+
+/// Replays `rec`, calling `each` after every cycle; returns the first
+/// divergence from the log.
+pub fn replay(
+    rec: &Recording,
+    w: &WhatIf,
+    mut each: impl FnMut(&ReplayedCycle<'_>),
+) -> Option<Divergence> {
+    let head = RunHead {
+        config: rec.config.clone(),
+        initial: rec.initial,
+        config_toml: String::new(),
+    };
+    let mut r = Replayer::new(&head, w);
+    for lc in &rec.cycles {
+        each(&r.step(lc));
+    }
+    r.first
 }
 
 fn compare_rx(lc: &LoggedCycle, verdicts: &[controller::Verdict]) -> Option<Divergence> {
@@ -517,50 +883,82 @@ pub struct RunSummary {
 impl RunSummary {
     /// The summary of a sequence of cycle records.
     pub fn of<'a>(cycles: impl IntoIterator<Item = &'a CycleJson>) -> Self {
-        let mut s = Self::default();
-        let (mut e2, mut ne, mut i2, mut fb, mut ff) = (0.0, 0u64, 0.0, 0.0, 0.0);
-        let mut prev: Option<(f64, Option<f64>)> = None; // (v, a)
-        let mut braked = false;
+        let mut s = SummaryBuilder::default();
         for c in cycles {
-            s.cycles += 1;
-            let braking = c.brake_request;
-            if braking {
-                braked = true;
-                s.braking_cycles += 1;
-                i2 += c.i_cmd_a * c.i_cmd_a;
-                fb += c.i_fb_a.abs();
-                ff += c.i_ff_a.abs();
-                if let Some(v) = c.v_actual_mps {
-                    e2 += (v - c.v_desired_mps).powi(2);
-                    ne += 1;
-                }
-            }
-            if c.learning_applied {
-                s.learning_updates += 1;
-            }
-            // Below the sensor's cut-off the wheel speed reads as absent.
-            let v = c.v_actual_mps.unwrap_or(0.0);
-            if braked && v == 0.0 && s.stop_gap_m.is_none() {
-                s.stop_gap_m = c.lead_dist_m;
-            }
-            // Jerk only between measured speeds: the drop to "below the
-            // cut-off" is the sensor's, not the car's.
-            match (c.v_actual_mps.filter(|&v| v > 0.0), prev) {
-                (Some(v), Some((pv, pa))) if c.dt_s > 0.0 => {
-                    let a = (pv - v) / c.dt_s;
-                    if let Some(pa) = pa {
-                        s.peak_jerk_mps3 = s.peak_jerk_mps3.max(((a - pa) / c.dt_s).abs());
-                    }
-                    prev = Some((v, Some(a)));
-                }
-                (Some(v), _) => prev = Some((v, None)),
-                (None, _) => prev = None,
+            s.push(c);
+        }
+        s.finish()
+    }
+}
+
+/// [`RunSummary`] built one cycle record at a time.
+#[derive(Debug, Clone, Default)]
+pub struct SummaryBuilder {
+    s: RunSummary,
+    e2: f64,
+    ne: u64,
+    i2: f64,
+    fb: f64,
+    ff: f64,
+    /// The last measured speed and the deceleration before it.
+    prev: Option<(f64, Option<f64>)>,
+    braked: bool,
+}
+
+impl SummaryBuilder {
+    /// Takes the next cycle record in.
+    pub fn push(&mut self, c: &CycleJson) {
+        let s = &mut self.s;
+        s.cycles += 1;
+        if c.brake_request {
+            self.braked = true;
+            s.braking_cycles += 1;
+            self.i2 += c.i_cmd_a * c.i_cmd_a;
+            self.fb += c.i_fb_a.abs();
+            self.ff += c.i_ff_a.abs();
+            if let Some(v) = c.v_actual_mps {
+                self.e2 += (v - c.v_desired_mps).powi(2);
+                self.ne += 1;
             }
         }
+        if c.learning_applied {
+            s.learning_updates += 1;
+        }
+        // Below the sensor's cut-off the wheel speed reads as absent.
+        let v = c.v_actual_mps.unwrap_or(0.0);
+        if self.braked && v == 0.0 && s.stop_gap_m.is_none() {
+            s.stop_gap_m = c.lead_dist_m;
+        }
+        // Jerk only between measured speeds: the drop to "below the
+        // cut-off" is the sensor's, not the car's.
+        match (c.v_actual_mps.filter(|&v| v > 0.0), self.prev) {
+            (Some(v), Some((pv, pa))) if c.dt_s > 0.0 => {
+                let a = (pv - v) / c.dt_s;
+                if let Some(pa) = pa {
+                    s.peak_jerk_mps3 = s.peak_jerk_mps3.max(((a - pa) / c.dt_s).abs());
+                }
+                self.prev = Some((v, Some(a)));
+            }
+            (Some(v), _) => self.prev = Some((v, None)),
+            (None, _) => self.prev = None,
+        }
+    }
+
+    /// The summary of the records taken in.
+    pub fn finish(&self) -> RunSummary {
+        let mut s = self.s;
         let n = s.braking_cycles.max(1) as f64;
-        s.rms_v_error_mps = if ne > 0 { (e2 / ne as f64).sqrt() } else { 0.0 };
-        s.rms_i_cmd_a = (i2 / n).sqrt();
-        s.feedback_share = if fb + ff > 0.0 { fb / (fb + ff) } else { 0.0 };
+        s.rms_v_error_mps = if self.ne > 0 {
+            (self.e2 / self.ne as f64).sqrt()
+        } else {
+            0.0
+        };
+        s.rms_i_cmd_a = (self.i2 / n).sqrt();
+        s.feedback_share = if self.fb + self.ff > 0.0 {
+            self.fb / (self.fb + self.ff)
+        } else {
+            0.0
+        };
         s
     }
 }

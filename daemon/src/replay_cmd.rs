@@ -2,19 +2,22 @@
 //! [`felbrake::replay`] and [`felbrake::candump`].
 
 use std::collections::BTreeMap;
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use controller::Network;
-use felbrake::candump::{self, BUSLOG_METADATA};
+use felbrake::candump;
 use felbrake::clock::{Clock, MonotonicClock};
 use felbrake::config::{Compression, Config};
 use felbrake::control::LogSink;
 use felbrake::logger::{Logger, LoggerOptions};
-use felbrake::logread::LogFile;
-use felbrake::record::{Event, Record, WeightsReason};
-use felbrake::replay::{Recording, ReplayedCycle, RunSummary, WhatIf, replay};
+use felbrake::logread::LogReader;
+use felbrake::record::{Event, FrameJson, Record, WeightsReason, topic};
+use felbrake::replay::{
+    CycleStream, CycleTiming, ReplayedCycle, Replayer, RunHead, RunSummary, SummaryBuilder, WhatIf,
+};
 
 /// Learning switch of a what-if.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -119,18 +122,29 @@ pub fn convert(a: &ConvertArgs) -> Result<()> {
             );
         }
         (true, false) => {
-            let log =
-                LogFile::read_path(&a.input).with_context(|| a.input.display().to_string())?;
+            let mut log =
+                LogReader::open(&a.input).with_context(|| a.input.display().to_string())?;
+            let file = std::fs::File::create(&a.output)
+                .with_context(|| format!("writing {}", a.output.display()))?;
+            let mut out = std::io::BufWriter::with_capacity(64 * 1024, file);
+            let w = candump::mcap_to_candump(&mut log, &a.iface, &mut out)
+                .with_context(|| a.input.display().to_string())?;
+            out.flush()
+                .with_context(|| format!("writing {}", a.output.display()))?;
             if let Some(t) = &log.truncated {
                 eprintln!("warning: {} ends early: {t}", a.input.display());
             }
-            let text = candump::mcap_to_candump(&log, &a.iface)?;
-            std::fs::write(&a.output, &text)
-                .with_context(|| format!("writing {}", a.output.display()))?;
+            if w.out_of_order > 0 {
+                eprintln!(
+                    "warning: {} frames came more than {} s after later ones and are out of time order",
+                    w.out_of_order,
+                    candump::REORDER_WINDOW_NS as f64 * 1e-9
+                );
+            }
             eprintln!(
                 "{}: {} frames -> {}",
                 a.input.display(),
-                text.lines().count(),
+                w.frames,
                 a.output.display()
             );
         }
@@ -141,14 +155,8 @@ pub fn convert(a: &ConvertArgs) -> Result<()> {
     Ok(())
 }
 
-fn read_logs(paths: &[PathBuf]) -> Result<Vec<LogFile>> {
-    paths
-        .iter()
-        .map(|p| LogFile::read_path(p).with_context(|| p.display().to_string()))
-        .collect()
-}
-
-/// `felbrake replay`.
+/// `felbrake replay`: the log streamed cycle by cycle, so that its memory
+/// does not grow with the log's length.
 pub fn run(a: &ReplayArgs) -> Result<()> {
     if let Some(out) = &a.out
         && let Some(log) = a.logs.iter().find(|l| same_file(l, out))
@@ -159,9 +167,8 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
             log.display()
         );
     }
-    let files = read_logs(&a.logs)?;
     if let Some(iface) = &a.to_bus {
-        return to_bus(&files, iface);
+        return to_bus(&a.logs, iface);
     }
     let mut what = WhatIf::default();
     if let Some(p) = &a.config {
@@ -177,65 +184,82 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
     }
     what.learning = a.learning.map(|l| l == OnOff::On);
 
-    let bus_log = files[0].metadata_of(BUSLOG_METADATA).is_some();
-    let rec = if bus_log {
-        // A candump log: nothing to compare with; the controller runs on
-        // the given (or default) configuration and weights.
-        let mut cfg = Config::default();
+    // A candump log has nothing to compare with; the controller runs on
+    // the given (or default) configuration and weights.
+    let mut stream = CycleStream::open(&a.logs, || {
+        let mut config = Config::default();
         if let Some(c) = what.controller {
-            cfg.controller = c;
+            config.controller = c;
         }
         if let Some(n) = what.can_rx {
-            cfg.can_rx = n;
+            config.can_rx = n;
         }
-        let frames = files
-            .iter()
-            .map(candump::rx_frames)
-            .collect::<Result<Vec<_>, _>>()?
-            .concat();
-        let net = what
+        let initial = what
             .weights
-            .unwrap_or_else(|| Network::random(cfg.controller.network.seed));
-        Recording::from_bus_frames(&frames, cfg, net)?
-    } else {
-        Recording::from_files(&files)?
-    };
+            .unwrap_or_else(|| Network::random(config.controller.network.seed));
+        RunHead {
+            config,
+            initial,
+            config_toml: String::new(),
+        }
+    })?;
+    let bus_log = stream.bus_log;
     let exact = what.is_exact() && !bus_log;
-    if let Some(t) = &rec.truncated {
-        eprintln!(
-            "note: the log ends early ({t}); replaying its {} whole cycles",
-            rec.cycles.len()
-        );
-    }
-    if exact && rec.dropped > 0 {
-        eprintln!(
-            "note: the daemon dropped {} log records; frames it read may be missing, so the replay may diverge",
-            rec.dropped
-        );
-    }
-
+    let Some(first) = stream.next_cycle()? else {
+        bail!("the log holds no control cycle");
+    };
     let mut writer = match &a.out {
-        Some(p) => Some(ReplayWriter::start(p, &rec, &what, &a.logs)?),
+        Some(p) => Some(ReplayWriter::start(
+            p,
+            &stream.head,
+            &first.timing,
+            &what,
+            &a.logs,
+        )?),
         None => None,
     };
-    let mut replayed = Vec::with_capacity(rec.cycles.len());
-    let divergence = replay(&rec, &what, |c| {
-        if let Some(w) = writer.as_mut() {
-            w.push(c);
+    let mut replayer = Replayer::new(&stream.head, &what);
+    let (mut logged, mut ours) = (SummaryBuilder::default(), SummaryBuilder::default());
+    let mut progress = Progress::new(stream.head.config.period_ns());
+    let mut next = Some(first);
+    let streamed = (|| -> Result<()> {
+        while let Some(lc) = next.take() {
+            let c = replayer.step(&lc);
+            if let Some(w) = writer.as_mut() {
+                w.push(&c);
+            }
+            if let Some((j, _)) = &lc.logged {
+                logged.push(j);
+            }
+            ours.push(&c.json);
+            progress.tick(stream.cycles());
+            next = stream.next_cycle()?;
         }
-        replayed.push(c.json.clone());
-    });
+        Ok(())
+    })();
+    // What was replayed is written out even when the log turns out damaged
+    // further on; the damage is still the result.
     if let Some(w) = writer {
-        w.finish(replayed.last().is_some())?;
+        w.finish(true)?;
     }
-
-    let logged = RunSummary::of(rec.logged_cycles());
-    let ours = RunSummary::of(replayed.iter());
+    streamed?;
+    let cycles = stream.cycles();
+    if let Some(t) = stream.truncated() {
+        eprintln!("note: the log ends early ({t}); replayed its {cycles} whole cycles");
+    }
+    if exact && stream.dropped() > 0 {
+        eprintln!(
+            "note: the daemon dropped {} log records; frames it read may be missing, so the replay may diverge",
+            stream.dropped()
+        );
+    }
+    let (logged, ours) = (logged.finish(), ours.finish());
+    let divergence = replayer.divergence();
     if a.json {
         let j = serde_json::json!({
             "exact": exact,
-            "cycles": rec.cycles.len(),
-            "truncated": rec.truncated,
+            "cycles": cycles,
+            "truncated": stream.truncated(),
             "divergence": divergence,
             "logged": if bus_log { None } else { Some(logged) },
             "replayed": ours,
@@ -248,14 +272,46 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
         match divergence {
             Some(d) => bail!("the replay diverges from the log at {d}"),
             None => eprintln!(
-                "replay matches the log: {} cycles, every /control/cycle record and BRAKE_CMD byte for byte",
-                rec.cycles.len()
+                "replay matches the log: {cycles} cycles, every /control/cycle record and BRAKE_CMD byte for byte"
             ),
         }
     } else if let Some(d) = divergence {
         eprintln!("what-if: first difference from the log at {d}");
     }
     Ok(())
+}
+
+/// A line on a terminal every few seconds of a long replay.
+struct Progress {
+    on: bool,
+    period_s: f64,
+    start: std::time::Instant,
+    next: Duration,
+}
+
+impl Progress {
+    fn new(period_ns: u64) -> Self {
+        use std::io::IsTerminal;
+        Self {
+            on: std::io::stderr().is_terminal(),
+            period_s: period_ns as f64 * 1e-9,
+            start: std::time::Instant::now(),
+            next: Duration::from_secs(5),
+        }
+    }
+
+    fn tick(&mut self, cycles: u64) {
+        // The clock is read once per 1024 cycles: a replay runs at millions.
+        if !self.on || !cycles.is_multiple_of(1024) || self.start.elapsed() < self.next {
+            return;
+        }
+        self.next += Duration::from_secs(5);
+        eprintln!(
+            "  {cycles} cycles replayed ({:.0} s of driving) in {:.0} s",
+            cycles as f64 * self.period_s,
+            self.start.elapsed().as_secs_f64()
+        );
+    }
 }
 
 fn print_side_by_side(l: &RunSummary, r: &RunSummary, bus_log: bool) {
@@ -318,8 +374,14 @@ struct ReplayWriter {
 impl ReplayWriter {
     /// The replayed run's log carries the configuration and weights it ran
     /// with (the what-if's), so that it replays exactly in turn.
-    fn start(path: &Path, rec: &Recording, what: &WhatIf, sources: &[PathBuf]) -> Result<Self> {
-        let mut cfg = rec.config.clone();
+    fn start(
+        path: &Path,
+        head: &RunHead,
+        first: &CycleTiming,
+        what: &WhatIf,
+        sources: &[PathBuf],
+    ) -> Result<Self> {
+        let mut cfg = head.config.clone();
         if let Some(c) = what.controller {
             cfg.controller = c;
         }
@@ -329,7 +391,7 @@ impl ReplayWriter {
         if let Some(l) = what.learning {
             cfg.controller.learning = l;
         }
-        let initial = what.weights.unwrap_or(rec.initial);
+        let initial = what.weights.unwrap_or(head.initial);
         let dir = path
             .parent()
             .filter(|d| !d.as_os_str().is_empty())
@@ -339,7 +401,7 @@ impl ReplayWriter {
             .map(|s| s.to_string_lossy().into_owned())
             .context("--out needs a file name")?;
         let mut meta = BTreeMap::new();
-        meta.insert("toml".to_string(), rec.config_toml.clone());
+        meta.insert("toml".to_string(), head.config_toml.clone());
         meta.insert(
             "effective".to_string(),
             serde_json::to_string(&cfg).unwrap_or_default(),
@@ -357,8 +419,7 @@ impl ReplayWriter {
                 .join(","),
         );
         let (tx, rx) = rtrb::RingBuffer::new(4096);
-        let first = rec.cycles.first().map_or(0, |c| c.timing.t_mono_ns);
-        let wall = rec.cycles.first().map_or(0, |c| c.timing.t_wall_ns);
+        let (wall, first) = (first.t_wall_ns, first.t_mono_ns);
         let o = LoggerOptions {
             dir: dir.to_path_buf(),
             prefix,
@@ -437,55 +498,71 @@ impl ReplayWriter {
     }
 }
 
-/// Plays the logged received frames onto `iface` at their logged timing.
-fn to_bus(files: &[LogFile], iface: &str) -> Result<()> {
+/// Plays the logged received frames onto `iface` at their logged timing,
+/// read from the files as they are played.
+fn to_bus(paths: &[PathBuf], iface: &str) -> Result<()> {
     use socketcan::{CanSocket, Socket};
-    let frames = files
+    let mut readers = paths
         .iter()
-        .map(candump::rx_frames)
-        .collect::<Result<Vec<_>, _>>()?
-        .concat();
-    let (Some(first), Some(last)) = (frames.first(), frames.last()) else {
-        bail!("the log holds no received frame to play");
-    };
+        .map(|p| {
+            LogReader::open(p)
+                .map(|r| (p, r))
+                .with_context(|| p.display().to_string())
+        })
+        .collect::<Result<Vec<_>>>()?;
     let sock = CanSocket::open(iface).with_context(|| {
         format!(
             "opening CAN interface {iface} (does it exist and is it up? `ip link show {iface}`)"
         )
     })?;
     let mut clock = MonotonicClock;
-    let t0 = first.t_ns;
-    let span_s = (last.t_ns.saturating_sub(t0)) as f64 * 1e-9;
-    eprintln!(
-        "playing {} frames ({span_s:.1} s) onto {iface}",
-        frames.len()
-    );
+    eprintln!("playing the received frames of {} onto {iface}", {
+        let names: Vec<_> = paths.iter().map(|p| p.display().to_string()).collect();
+        names.join(", ")
+    });
     let start = clock.now_ns();
+    let mut t0 = None;
     let (mut sent, mut failed) = (0u64, 0u64);
     let mut next_report = start + 5_000_000_000;
-    for f in &frames {
-        clock.sleep_until(start + f.t_ns.saturating_sub(t0));
-        let Some(cf) = can_defs::socket::to_socketcan(f) else {
-            failed += 1;
-            continue;
-        };
-        match sock.write_frame(&cf) {
-            Ok(()) => sent += 1,
-            Err(e) => {
+    for (path, reader) in &mut readers {
+        let mut k = 0u64;
+        while let Some(m) = reader
+            .next_message()
+            .with_context(|| path.display().to_string())?
+        {
+            if reader.topic_of(&m) != Some(topic::CAN_RX) {
+                continue;
+            }
+            let f = FrameJson::parse_mono(&m.data)
+                .map_err(|e| anyhow::anyhow!("{}: /can/rx record {k}: {e}", path.display()))?;
+            k += 1;
+            let t0 = *t0.get_or_insert(f.t_ns);
+            clock.sleep_until(start + f.t_ns.saturating_sub(t0));
+            let Some(cf) = can_defs::socket::to_socketcan(&f) else {
                 failed += 1;
-                if failed.is_power_of_two() {
-                    eprintln!("send failed ({failed} so far): {e}");
+                continue;
+            };
+            match sock.write_frame(&cf) {
+                Ok(()) => sent += 1,
+                Err(e) => {
+                    failed += 1;
+                    if failed.is_power_of_two() {
+                        eprintln!("send failed ({failed} so far): {e}");
+                    }
                 }
             }
+            let now = clock.now_ns();
+            if now >= next_report {
+                eprintln!(
+                    "  {:.1} s played, {sent} frames sent",
+                    (now - start) as f64 * 1e-9
+                );
+                next_report = now + 5_000_000_000;
+            }
         }
-        let now = clock.now_ns();
-        if now >= next_report {
-            eprintln!(
-                "  {:.1} of {span_s:.1} s, {sent} frames sent",
-                (now - start) as f64 * 1e-9
-            );
-            next_report = now + 5_000_000_000;
-        }
+    }
+    if t0.is_none() {
+        bail!("the log holds no received frame to play");
     }
     eprintln!("played {sent} frames onto {iface}, {failed} failed");
     if failed > 0 {

@@ -99,6 +99,55 @@ fn a_device_or_a_file_larger_than_memory_allows_is_refused_before_it_is_read() {
 }
 
 #[test]
+fn replay_and_convert_stream_so_a_huge_file_is_refused_at_its_first_bad_record() {
+    use felbrake::logread::{LogReadError, LogReader, MAX_RECORD_BYTES};
+    let dir = tempfile::tempdir().unwrap();
+    // 1 TiB of zeros after the magic: not walked nine bytes at a time, nor
+    // read whole: its first record is not an MCAP record.
+    let p = dir.path().join("huge.mcap");
+    let f = std::fs::File::create(&p).unwrap();
+    std::io::Write::write_all(&mut &f, felbrake::logread::MAGIC).unwrap();
+    f.set_len(1 << 40).unwrap();
+    for args in [vec!["replay"], vec!["convert"]] {
+        let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_felbrake"));
+        cmd.args(&args).arg(&p);
+        if args[0] == "convert" {
+            cmd.arg(dir.path().join("out.log"));
+        }
+        let o = cmd.output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "{args:?}");
+        assert!(
+            err.contains("damaged MCAP file at byte 8: opcode 0x00 is not an MCAP record"),
+            "{args:?}: {err}"
+        );
+    }
+    // A chunk that claims a gigabyte, and the file has it (sparse): refused
+    // before anything is allocated for it.
+    let q = dir.path().join("big-record.mcap");
+    let mut head = felbrake::logread::MAGIC.to_vec();
+    head.push(0x06);
+    head.extend_from_slice(&(1u64 << 30).to_le_bytes());
+    std::fs::write(&q, &head).unwrap();
+    std::fs::OpenOptions::new()
+        .write(true)
+        .open(&q)
+        .unwrap()
+        .set_len(2 << 30)
+        .unwrap();
+    let mut r = LogReader::open(&q).unwrap();
+    match r.next_message() {
+        Err(LogReadError::Damaged { offset: 8, reason }) => {
+            assert!(
+                reason.contains(&format!("at most {MAX_RECORD_BYTES}")),
+                "{reason}"
+            )
+        }
+        other => panic!("{other:?}"),
+    }
+}
+
+#[test]
 fn a_damaged_chunk_is_an_error_with_its_offset_not_a_short_log() {
     let good = a_real_log();
     let chunks = chunk_offsets(&good);

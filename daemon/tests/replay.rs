@@ -10,18 +10,27 @@ use felbrake::candump;
 use felbrake::config::Config;
 use felbrake::logread::LogFile;
 use felbrake::record::{FrameJson, topic};
-use felbrake::replay::{Recording, ReplayError, RunSummary, WhatIf, replay};
+use felbrake::replay::{
+    CycleStream, LoggedCycle, Recording, ReplayError, RunHead, RunSummary, WhatIf, replay,
+};
 use felbrake::run::{BusChoice, RunOptions, run};
 use vplant::Scenario;
 
 fn record(dir: &Path, cycles: u64) -> PathBuf {
+    record_with(dir, cycles, |_| {})[0].clone()
+}
+
+/// A recorded run of step 2, its configuration changed by `change`: the
+/// files of its log.
+fn record_with(dir: &Path, cycles: u64, change: impl FnOnce(&mut Config)) -> Vec<PathBuf> {
     let text = format!(
         "[controller]\neta = 0.005\nhold_enabled = false\n[loop]\nallow_non_realtime = true\nlock_memory = false\n\
          [log]\ndir = {:?}\nflush_interval_ms = 10\n[paths]\nweights = {:?}\n",
         dir.join("log"),
         dir.join("w.json")
     );
-    let cfg = Config::from_toml(&text, Path::new("t.toml")).unwrap();
+    let mut cfg = Config::from_toml(&text, Path::new("t.toml")).unwrap();
+    change(&mut cfg);
     let bus = BusChoice::Sim {
         scenario: Box::new(Scenario::builtin("step2").unwrap()),
         realtime: false,
@@ -31,7 +40,61 @@ fn record(dir: &Path, cycles: u64) -> PathBuf {
         log_prefix: Some("rec".into()),
     };
     let r = run(&cfg, &text, bus, &opts, Arc::new(AtomicBool::new(false))).unwrap();
-    r.log.unwrap().files[0].clone()
+    r.log.unwrap().files
+}
+
+/// The parts of a cycle compared between a streamed and a whole reading.
+fn cycle_facts(c: &LoggedCycle) -> String {
+    format!(
+        "{:?} {:?} {:?} {:?} {:?}",
+        c.rx,
+        c.rx_status,
+        c.cmd,
+        c.timing,
+        c.logged.as_ref().map(|l| &l.1)
+    )
+}
+
+#[test]
+fn a_rotated_run_streams_cycle_by_cycle_as_it_reads_whole() {
+    let dir = tempfile::tempdir().unwrap();
+    let parts = record_with(dir.path(), 100, |c| {
+        c.log.max_file_mib = 0; // a new part at every maintenance pass
+        c.log.flush_interval_ms = 0;
+    });
+    assert!(parts.len() > 2, "{parts:?}");
+    let files: Vec<LogFile> = parts
+        .iter()
+        .map(|p| LogFile::read_path(p).unwrap())
+        .collect();
+    let whole = Recording::from_files(&files).unwrap();
+    let mut s = CycleStream::open(&parts, || unreachable!("not a bus log")).unwrap();
+    assert!(!s.bus_log);
+    assert_eq!(s.head.initial.params(), whole.initial.params());
+    assert_eq!(s.head.config, whole.config);
+    let mut n = 0;
+    while let Some(c) = s.next_cycle().unwrap() {
+        assert_eq!(cycle_facts(&c), cycle_facts(&whole.cycles[n]), "cycle {n}");
+        n += 1;
+    }
+    assert_eq!((n, whole.cycles.len()), (100, 100));
+    assert_eq!(s.truncated(), None);
+    // And the command line replays the parts, streamed, byte for byte.
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_felbrake"))
+        .arg("replay")
+        .args(&parts)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        o.status.success() && err.contains("matches the log: 100 cycles"),
+        "{err}"
+    );
+    // From the second part on, it is refused: not the start of a run.
+    match CycleStream::open(&parts[1..], || unreachable!()) {
+        Err(ReplayError::NotFelbrake(why)) => assert!(why.contains("first part"), "{why}"),
+        other => panic!("{other:?}"),
+    }
 }
 
 fn cycle_bytes(f: &LogFile) -> Vec<Vec<u8>> {
@@ -248,8 +311,19 @@ fn candump_logs_convert_both_ways_and_a_bus_log_replays() {
     let dir = tempfile::tempdir().unwrap();
     let path = record(dir.path(), 100);
     let log = LogFile::read_path(&path).unwrap();
-    let text = candump::mcap_to_candump(&log, "vcan0").unwrap();
+    let mut dump = Vec::new();
+    let written = candump::mcap_to_candump(
+        &mut felbrake::logread::LogReader::open(&path).unwrap(),
+        "vcan0",
+        &mut dump,
+    )
+    .unwrap();
+    assert_eq!(written.out_of_order, 0);
+    let text = String::from_utf8(dump).unwrap();
     let frames = candump::parse_log(&text, false).unwrap().0;
+    assert_eq!(written.frames, frames.len() as u64);
+    // In time order, although the file is so only to within a cycle.
+    assert!(frames.windows(2).all(|w| w[0].t_ns <= w[1].t_ns));
     let n_rx = log.topic(topic::CAN_RX).count();
     let n_tx = log.topic(topic::CAN_TX).count();
     assert_eq!(frames.len(), n_rx + n_tx);
@@ -282,6 +356,20 @@ fn candump_logs_convert_both_ways_and_a_bus_log_replays() {
     );
     let s = RunSummary::of(cycles.iter());
     assert!(s.braking_cycles > 50, "{s:?}");
+    // Streamed from the file, the same cycles.
+    let mut st = CycleStream::open(std::slice::from_ref(&bus), || RunHead {
+        config: Config::default(),
+        initial: controller::Network::random(1),
+        config_toml: String::new(),
+    })
+    .unwrap();
+    assert!(st.bus_log);
+    let mut n = 0;
+    while let Some(c) = st.next_cycle().unwrap() {
+        assert_eq!(cycle_facts(&c), cycle_facts(&rec.cycles[n]), "cycle {n}");
+        n += 1;
+    }
+    assert_eq!(n, rec.cycles.len());
 }
 
 /// A candump -l log recorded by can-utils' candump on vcan0 in the VM
