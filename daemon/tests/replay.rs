@@ -430,3 +430,22 @@ fn replay_refuses_to_write_over_the_log_it_replays() {
     }
     assert_eq!(std::fs::read(&path).unwrap(), before);
 }
+
+/// A log recorded before the ECU/lab restructuring (issue 14), made by
+/// tests/fixtures/make-replay-fixture: it must still replay byte for byte.
+#[test]
+fn a_log_recorded_before_the_restructuring_replays_byte_for_byte() {
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/step2-c82f441.mcap");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_felbrake"))
+        .arg("replay")
+        .arg(&fixture)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        o.status.success() && err.contains("replay matches the log: 150 cycles"),
+        "{err}"
+    );
+    let rec = Recording::from_files(&[LogFile::read_path(&fixture).unwrap()]).unwrap();
+    assert_eq!(replay(&rec, &WhatIf::default(), |_| {}), None);
+}
