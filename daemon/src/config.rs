@@ -224,7 +224,7 @@ impl Config {
             errors.push(err(
                 "controller.gap_feedback",
                 false,
-                "must be true: the paper's open-loop controller is for `felbrake experiment` only",
+                "must be true: the paper's open-loop controller is for `felbrake-lab experiment` only",
             ));
         }
         let l = &self.control_loop;

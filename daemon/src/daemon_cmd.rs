@@ -57,29 +57,6 @@ pub struct RunArgs {
     pub report_json: Option<PathBuf>,
 }
 
-/// Sets up tracing: to journald when started by systemd (JOURNAL_STREAM is
-/// set), to the terminal otherwise; RUST_LOG filters, default info.
-pub fn init_tracing(default_level: &str) {
-    use tracing_subscriber::prelude::*;
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default_level));
-    if std::env::var_os("JOURNAL_STREAM").is_some()
-        && let Ok(j) = tracing_journald::layer()
-    {
-        tracing_subscriber::registry().with(filter).with(j).init();
-        return;
-    }
-    tracing_subscriber::registry()
-        .with(filter)
-        .with(
-            tracing_subscriber::fmt::layer()
-                .with_writer(std::io::stderr)
-                .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-                .with_target(false),
-        )
-        .init();
-}
-
 fn load(path: &Path) -> Result<(Config, String)> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
@@ -150,7 +127,7 @@ pub fn run_daemon(a: &RunArgs) -> Result<()> {
         cfg.control_loop.allow_non_realtime = true;
     }
     if let Some(name) = &a.controller_from {
-        let sc = crate::sim::load_scenario(name)?;
+        let sc = crate::cli::load_scenario(name)?;
         cfg.controller = sc.controller;
     }
     cfg.validate().map_err(|e| {
@@ -167,7 +144,7 @@ pub fn run_daemon(a: &RunArgs) -> Result<()> {
     let bus = match &a.sim {
         None => BusChoice::Socket,
         Some(name) => {
-            let sc = crate::sim::load_scenario(name)?;
+            let sc = crate::cli::load_scenario(name)?;
             if max_cycles.is_none() {
                 max_cycles = Some((sc.end.max_s * 1e9 / cfg.period_ns() as f64).ceil() as u64);
             }

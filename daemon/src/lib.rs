@@ -3,7 +3,6 @@
 //! the learned weights kept on disk, run as a systemd service.
 //!
 //! - [`config`]: the TOML configuration, validated with errors naming the key;
-//! - [`experiment`]: the paper's experiments, baselines, sweep, report and figures;
 //! - [`rt`]: mlockall, SCHED_FIFO, CPU pinning, a pre-faulted stack;
 //! - [`clock`]: CLOCK_MONOTONIC with absolute `clock_nanosleep`, or simulated time;
 //! - [`bus`]: the SocketCAN raw socket and the in-process bus;
@@ -21,7 +20,6 @@ pub mod candump;
 pub mod clock;
 pub mod config;
 pub mod control;
-pub mod experiment;
 pub mod logger;
 pub mod logread;
 pub mod record;

@@ -32,6 +32,7 @@ PERIOD_NS = 100_000_000
 WHEEL_SPEEDS, LEAD_OBJECT, BRAKE_CMD = 0x1A0, 0x1B0, 0x220
 STOP_TOLERANCE_M = 0.3
 FELBRAKE = os.environ.get("FELBRAKE", os.path.join(ROOT, "target", "release", "felbrake"))
+LAB = os.environ.get("FELBRAKE_LAB", os.path.join(ROOT, "target", "release", "felbrake-lab"))
 
 failures = []
 
@@ -123,7 +124,7 @@ def lockstep(data, scenario, first_cycle_ms):
     """The lockstep run of the scenario with the learned weights, its first
     control cycle at the same phase of the car's time as on the bus."""
     out = subprocess.run(
-        [FELBRAKE, "sim", "--scenario", scenario, "--weights", os.path.join(data, "step1.json"),
+        [LAB, "sim", "--scenario", scenario, "--weights", os.path.join(data, "step1.json"),
          "--first-cycle-ms", f"{first_cycle_ms:.3f}", "--json"],
         check=True, capture_output=True, text=True,
     ).stdout
@@ -135,7 +136,7 @@ def stops_like_lockstep(name, d, data, scenario, cycles):
     check(p["stopped"], f"{name}: the car stopped")
     # The phase of felbrake's cycles in the car's time: the cycles fall
     # anywhere in the car's 100 ms, and the stop gap depends on it by up to
-    # 0.35 m (see `felbrake sim --first-cycle-ms`), so the reference is the
+    # 0.35 m (see `felbrake-lab sim --first-cycle-ms`), so the reference is the
     # lockstep run at the same phase.
     t0 = p["t0_monotonic_ns"]
     first = min(c["t_mono_ns"] for c in cycles if c["t_mono_ns"] >= t0)

@@ -2,7 +2,7 @@
 //! the report and figures written from it.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use felbrake::experiment::{self, Law, Mode, PaperOptions, report};
+use felbrake_lab::experiment::{self, Law, Mode, PaperOptions, report};
 
 #[test]
 fn the_papers_claims_hold_and_the_report_is_written() {

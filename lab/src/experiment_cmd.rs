@@ -1,13 +1,13 @@
-//! `felbrake experiment paper|sweep`: the command line around
-//! [`felbrake::experiment`].
+//! `felbrake-lab experiment paper|sweep`: the command line around
+//! [`felbrake_lab::experiment`].
 
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use felbrake::experiment::{self, Law, PaperOptions, report};
+use felbrake_lab::experiment::{self, Law, PaperOptions, report};
 use indicatif::{ProgressBar, ProgressStyle};
 
-/// `felbrake experiment ...`.
+/// `felbrake-lab experiment ...`.
 #[derive(Debug, clap::Subcommand)]
 pub enum ExperimentCmd {
     /// The paper's section 3 (step 1, step 2, generalisation, adaptation)
@@ -33,9 +33,9 @@ pub enum ExperimentCmd {
         out: PathBuf,
     },
     /// The weights felbrake ships: felbrake's controller after the paper's
-    /// step 1 (20 trials, seed 1), as JSON; `felbrake sim` and `felbrake
+    /// step 1 (20 trials, seed 1), as JSON; `felbrake-lab sim` and `felbrake
     /// run` start from them. Regenerate after any change of the controller
-    /// or the plant: `felbrake experiment weights --out
+    /// or the plant: `felbrake-lab experiment weights --out
     /// daemon/weights/shipped.json` (a test compares).
     Weights {
         /// Where to write them.
@@ -61,7 +61,7 @@ pub enum ExperimentCmd {
 
 fn command_line() -> String {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    format!("felbrake {}", args.join(" "))
+    format!("felbrake-lab {}", args.join(" "))
 }
 
 /// Runs an experiment command.

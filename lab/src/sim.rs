@@ -1,4 +1,4 @@
-//! `felbrake sim`: the lockstep simulation from the command line.
+//! `felbrake-lab sim`: the lockstep simulation from the command line.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -7,7 +7,7 @@ use anyhow::{Context, Result};
 use controller::{Controller, Network};
 use vplant::{Lockstep, NoObserver, Observer, Scenario, Summary};
 
-/// Arguments of `felbrake sim`.
+/// Arguments of `felbrake-lab sim`.
 #[derive(Debug, clap::Args)]
 pub struct SimArgs {
     /// A built-in scenario (step1, step2, gen_20kph_0.2g, gen_30kph_0.15g,
@@ -42,16 +42,6 @@ pub struct SimArgs {
     /// the car's time; this reproduces the phase of a bus run.
     #[arg(long, value_name = "MS")]
     pub first_cycle_ms: Option<f64>,
-}
-
-/// A built-in scenario by name, or a scenario file by path.
-pub fn load_scenario(name_or_path: &str) -> Result<Scenario> {
-    if Path::new(name_or_path).exists() {
-        let text = std::fs::read_to_string(name_or_path)
-            .with_context(|| format!("reading scenario {name_or_path}"))?;
-        return Scenario::from_toml(&text).with_context(|| format!("scenario {name_or_path}"));
-    }
-    Ok(Scenario::builtin(name_or_path)?)
 }
 
 fn print_summary(out: &mut impl Write, trial: u32, s: &Summary) -> Result<()> {
@@ -183,7 +173,7 @@ fn write_log(sc: &Scenario, start: &Network, dir: &Path) -> Result<()> {
         println!(
             "MCAP log of the daemon's loop on this scenario: {}\n  \
              look at it in Foxglove with the layout docs/foxglove/felbrake-layout.json, \
-             draw it with felbrake plot {} --out DIR, or replay it with felbrake replay {}",
+             draw it with felbrake-lab plot {} --out DIR, or replay it with felbrake replay {}",
             f.display(),
             f.display(),
             f.display()
@@ -192,9 +182,9 @@ fn write_log(sc: &Scenario, start: &Network, dir: &Path) -> Result<()> {
     Ok(())
 }
 
-/// Runs `felbrake sim`.
+/// Runs `felbrake-lab sim`.
 pub fn run(a: &SimArgs) -> Result<()> {
-    let sc = load_scenario(&a.scenario)?;
+    let sc = crate::cli::load_scenario(&a.scenario)?;
     let mut ctrl = match a.weights.as_str() {
         "shipped" => Controller::with_network(
             sc.controller,

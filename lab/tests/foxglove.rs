@@ -1,6 +1,6 @@
 //! Looking at a drive: every topic and field the Foxglove layout
 //! (`docs/foxglove/felbrake-layout.json`) names is in a log felbrake
-//! writes, and `felbrake plot` draws that log.
+//! writes, and `felbrake-lab plot` draws that log.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use std::path::Path;
@@ -81,7 +81,7 @@ fn felbrake_plot_draws_a_log() {
     let dir = tempfile::tempdir().unwrap();
     let log = write_log(dir.path());
     let out = dir.path().join("plots");
-    let o = Command::new(env!("CARGO_BIN_EXE_felbrake"))
+    let o = Command::new(env!("CARGO_BIN_EXE_felbrake-lab"))
         .arg("plot")
         .arg(&log)
         .arg("--out")
@@ -99,7 +99,7 @@ fn felbrake_plot_draws_a_log() {
     }
     // Not a log: a clear error, no figure.
     std::fs::write(dir.path().join("x.mcap"), b"not a log").unwrap();
-    let o = Command::new(env!("CARGO_BIN_EXE_felbrake"))
+    let o = Command::new(env!("CARGO_BIN_EXE_felbrake-lab"))
         .args(["plot", "x.mcap", "--out", "p2"])
         .current_dir(dir.path())
         .output()

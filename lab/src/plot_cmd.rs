@@ -1,15 +1,15 @@
-//! `felbrake plot`: the plots of the Foxglove layout
+//! `felbrake-lab plot`: the plots of the Foxglove layout
 //! (`docs/foxglove/felbrake-layout.json`) drawn from a log as SVG and PNG,
 //! for those without Foxglove.
 
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use felbrake::experiment::plot::{Line, Panel, figure};
 use felbrake::logread::LogFile;
 use felbrake::record::{CycleJson, topic};
+use felbrake_lab::experiment::plot::{Line, Panel, figure};
 
-/// Arguments of `felbrake plot`.
+/// Arguments of `felbrake-lab plot`.
 #[derive(Debug, clap::Args)]
 pub struct PlotArgs {
     /// A felbrake MCAP log.
@@ -70,7 +70,7 @@ pub fn panels(cycles: &[CycleJson]) -> Vec<Panel> {
     ]
 }
 
-/// Runs `felbrake plot`.
+/// Runs `felbrake-lab plot`.
 pub fn run(a: &PlotArgs) -> Result<()> {
     let log = LogFile::read_path(&a.log).with_context(|| format!("reading {}", a.log.display()))?;
     let cycles: Vec<CycleJson> = log

@@ -5,7 +5,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use controller::{CtrlState, FaultCode};
-use felbrake::experiment::{self, PaperOptions, faults};
+use felbrake_lab::experiment::{self, PaperOptions, faults};
 
 #[test]
 fn the_safety_envelope_holds_under_every_injected_fault() {

@@ -1,0 +1,76 @@
+//! The program for the car links only what it runs: its dependency tree
+//! (`cargo tree -e normal`, what the ECU build links) holds no plotting,
+//! fonts or image codecs, no thread pool, no progress bars (issue 14);
+//! those are the lab's (`felbrake-lab`).
+#![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
+
+/// Crates that must not be in the ECU program, and why.
+const NOT_ON_THE_CAR: &[(&str, &str)] = &[
+    ("plotters", "plotting"),
+    ("plotters-backend", "plotting"),
+    ("plotters-bitmap", "plotting"),
+    ("plotters-svg", "plotting"),
+    ("ab_glyph", "font rendering"),
+    ("ttf-parser", "font parsing"),
+    ("image", "image codecs"),
+    ("png", "image codecs"),
+    ("rayon", "a thread pool"),
+    ("rayon-core", "a thread pool"),
+    ("indicatif", "progress bars"),
+    ("felbrake-lab", "the lab"),
+];
+
+/// The names of the crates in `felbrake`'s normal dependency tree.
+fn ecu_tree() -> Vec<String> {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let out = std::process::Command::new(env!("CARGO"))
+        .current_dir(&root)
+        .args([
+            "tree",
+            "-e",
+            "normal",
+            "-p",
+            "felbrake",
+            "--prefix",
+            "none",
+            "--format",
+            "{p}",
+            "--offline",
+        ])
+        .output()
+        .expect("cargo tree");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let mut names: Vec<String> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .filter_map(|l| l.split_whitespace().next().map(str::to_string))
+        .collect();
+    names.sort();
+    names.dedup();
+    names
+}
+
+#[test]
+fn the_ecu_program_links_no_plotting_no_thread_pool_and_no_progress_bars() {
+    let tree = ecu_tree();
+    // The tree is read: the crates the car does run are in it.
+    for needed in ["felbrake", "controller", "can-defs", "socketcan", "mcap"] {
+        assert!(
+            tree.iter().any(|n| n == needed),
+            "{needed} missing: {tree:?}"
+        );
+    }
+    let found: Vec<String> = NOT_ON_THE_CAR
+        .iter()
+        .filter(|(name, _)| tree.iter().any(|n| n == name))
+        .map(|(name, why)| format!("{name} ({why})"))
+        .collect();
+    assert!(
+        found.is_empty(),
+        "the ECU program links {}: move what uses them to felbrake-lab",
+        found.join(", ")
+    );
+}
