@@ -3,10 +3,14 @@
 # refuses and names them (unless allowed to run without real time); with
 # exactly those two capabilities (as the systemd unit grants them) it runs
 # under SCHED_FIFO with its memory locked. Needs root (to switch users) and
-# setpriv (util-linux); skipped otherwise.
-# Usage: tests/privileges.sh path/to/felbrake
+# setpriv (util-linux); skipped otherwise. The refusal is checked on the
+# program for the car (felbrake), which refuses before it opens its bus;
+# running needs a bus, so the runs are `felbrake-lab run --sim`, the same
+# loop and the same real-time set-up on the in-process car.
+# Usage: tests/privileges.sh path/to/felbrake path/to/felbrake-lab
 set -euo pipefail
 bin=$(readlink -f "${1:-target/release/felbrake}")
+lab=$(readlink -f "${2:-target/release/felbrake-lab}")
 if [[ $(id -u) != 0 ]] || ! command -v setpriv >/dev/null; then
     echo "privileges: skipped (needs root and setpriv)"
     exit 0
@@ -15,6 +19,7 @@ t=$(mktemp -d)
 trap 'rm -rf "$t"' EXIT
 chmod 0755 "$t"
 install -m 0755 "$bin" "$t/felbrake"
+install -m 0755 "$lab" "$t/felbrake-lab"
 mkdir -m 0777 "$t/work"
 cat >"$t/felbrake.toml" <<TOML
 [controller]
@@ -26,15 +31,21 @@ weights = "$t/work/w.json"
 TOML
 chmod 0644 "$t/felbrake.toml"
 as_nobody() { setpriv --reuid=65534 --regid=65534 --clear-groups "$@"; }
-run=("$t/felbrake" run -c "$t/felbrake.toml" --sim step2 --realtime --max-cycles 5 --report-json "$t/work/r.json")
+ecu=("$t/felbrake" run -c "$t/felbrake.toml" --max-cycles 5 --report-json "$t/work/r.json")
+run=("$t/felbrake-lab" run -c "$t/felbrake.toml" --sim step2 --realtime --max-cycles 5 --report-json "$t/work/r.json")
 
-# 1. No capabilities: refused, naming the privilege and the remedy.
-if out=$(as_nobody --inh-caps=-all "${run[@]}" 2>&1); then
-    echo "privileges: FAIL: ran without CAP_SYS_NICE/CAP_IPC_LOCK"; exit 1
-fi
-grep -q "CAP_IPC_LOCK" <<<"$out" && grep -q "systemd/felbrake.service" <<<"$out" \
-    || { echo "privileges: FAIL: the refusal does not name the privilege:"; echo "$out"; exit 1; }
-echo "privileges: without capabilities: refused, naming CAP_IPC_LOCK and the unit"
+# 1. No capabilities: refused, naming the privilege and the remedy (both
+#    programs; the car's before it opens its CAN interface).
+for cmd in ecu run; do
+    declare -n c=$cmd
+    if out=$(as_nobody --inh-caps=-all "${c[@]}" 2>&1); then
+        echo "privileges: FAIL: $cmd ran without CAP_SYS_NICE/CAP_IPC_LOCK"; exit 1
+    fi
+    grep -q "CAP_IPC_LOCK" <<<"$out" && grep -q "systemd/felbrake.service" <<<"$out" \
+        || { echo "privileges: FAIL: the refusal does not name the privilege:"; echo "$out"; exit 1; }
+    unset -n c
+done
+echo "privileges: without capabilities: felbrake and felbrake-lab refuse, naming CAP_IPC_LOCK and the unit"
 
 # 2. Allowed to run without real time: one warning each, and it runs.
 out=$(as_nobody --inh-caps=-all "${run[@]}" --allow-non-realtime 2>&1)

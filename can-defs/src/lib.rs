@@ -40,6 +40,7 @@
 #![forbid(unsafe_code)]
 
 mod bits;
+pub mod bus;
 pub mod e2e;
 mod error;
 mod frame;

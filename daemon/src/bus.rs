@@ -1,49 +1,20 @@
-//! The control loop's CAN bus: a SocketCAN raw socket, or the in-process
-//! bus of the lockstep simulation (the virtual vehicle stepped on the
-//! loop's own clock).
+//! The control loop's CAN bus on the car: a SocketCAN raw socket
+//! ([`SocketBus`]). The trait it implements, [`CanBus`], is can-defs'; the
+//! lab's in-process car (vplant's `SimBus`) implements it too.
 //!
-//! Neither allocates once running. The socket bus reopens the interface
-//! after it went away through a helper thread, so that the control thread
-//! never blocks on it.
+//! It does not allocate once running. It reopens the interface after it
+//! went away through a helper thread, so that the control thread never
+//! blocks on it.
 
-use std::collections::VecDeque;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use can_defs::socket::{from_socketcan, to_socketcan};
-use can_defs::{
-    BrakeCmd, BrakeCtrlStatus, BrakePressure, DriverInput, FaultCode, Frame, LeadObject, Message,
-    WheelSpeeds,
-};
+use can_defs::{BrakePressure, DriverInput, FaultCode, Frame, LeadObject, Message, WheelSpeeds};
 use socketcan::{CanFilter, CanFrame, CanSocket, Socket, SocketOptions};
-use vplant::rng::Rng;
-use vplant::wire::{WIRE_NS, Wire, WireFaults};
-use vplant::{Scenario, Truth, VehicleEcu};
 
-/// One receive attempt.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Recv {
-    /// A data frame, stamped on the loop's monotonic clock.
-    Frame(Frame),
-    /// A CAN error frame (class bits of the CAN ID).
-    Error(u32),
-    /// Nothing waiting.
-    Empty,
-}
-
-/// What the control loop needs of a bus.
-pub trait CanBus {
-    /// Takes the next waiting frame without blocking. `now_ns` and
-    /// `wall_ns` are the loop's clocks, to convert receive timestamps.
-    fn recv(&mut self, now_ns: u64, wall_ns: u64) -> Recv;
-    /// Sends a frame without blocking; the errno on failure.
-    fn send(&mut self, f: &Frame) -> Result<(), i32>;
-    /// A fault of the bus itself, if any (bus-off, interface down).
-    fn fault(&self) -> Option<FaultCode>;
-    /// Housekeeping once per cycle (reopening).
-    fn maintain(&mut self, _now_ns: u64) {}
-}
+pub use can_defs::bus::{CanBus, InProcessBus, NoBus, Recv};
 
 // Error classes of linux/can/error.h.
 const CAN_ERR_CRTL: u32 = 0x0000_0004;
@@ -235,124 +206,5 @@ impl CanBus for SocketBus {
         if let Ok(s) = self.reopen.ready.pop() {
             self.sock = Some(s);
         }
-    }
-}
-
-/// The in-process bus: the scenario's virtual vehicle, stepped up to the
-/// loop's clock whenever the loop reads, with the scenario's wire faults.
-/// The vehicle's time 0 is the loop's time at the first read.
-#[derive(Debug)]
-pub struct SimBus {
-    ecu: VehicleEcu,
-    origin: Option<u64>,
-    last_now: u64,
-    to_ctrl: Wire,
-    to_plant: Wire,
-    faults: WireFaults,
-    inbox: VecDeque<Frame>,
-    scratch: Vec<Frame>,
-    truth: Arc<TruthCell>,
-}
-
-/// The latest ground truth of the in-process bus, readable from another
-/// thread without locks.
-#[derive(Debug, Default)]
-pub struct TruthCell {
-    v_mps: AtomicU64,
-    gap_m: AtomicU64,
-    t_ns: AtomicU64,
-}
-
-impl TruthCell {
-    fn store(&self, t: &Truth, t_ns: u64) {
-        self.v_mps.store(t.v_mps.to_bits(), Ordering::Relaxed);
-        self.gap_m.store(t.gap_m.to_bits(), Ordering::Relaxed);
-        self.t_ns.store(t_ns, Ordering::Release);
-    }
-    /// Speed, m/s.
-    pub fn v_mps(&self) -> f64 {
-        f64::from_bits(self.v_mps.load(Ordering::Relaxed))
-    }
-    /// Gap to the lead vehicle, m.
-    pub fn gap_m(&self) -> f64 {
-        f64::from_bits(self.gap_m.load(Ordering::Relaxed))
-    }
-    /// Simulated time, ns.
-    pub fn t_ns(&self) -> u64 {
-        self.t_ns.load(Ordering::Acquire)
-    }
-}
-
-impl SimBus {
-    /// The scenario's car on a bus that follows the loop's clock.
-    pub fn new(sc: &Scenario) -> Self {
-        Self {
-            ecu: VehicleEcu::new(sc),
-            origin: None,
-            last_now: 0,
-            to_ctrl: Wire::with_capacity(256),
-            to_plant: Wire::with_capacity(16),
-            faults: WireFaults::new(&sc.faults, Rng::new(sc.seed, 2)),
-            inbox: VecDeque::with_capacity(256),
-            scratch: Vec::with_capacity(256),
-            truth: Arc::new(TruthCell::default()),
-        }
-    }
-
-    /// The latest ground truth, shared.
-    pub fn truth(&self) -> Arc<TruthCell> {
-        Arc::clone(&self.truth)
-    }
-
-    /// Steps the car up to the loop's time `now_ns`.
-    fn advance(&mut self, now_ns: u64) {
-        let origin = *self.origin.get_or_insert(now_ns);
-        self.last_now = now_ns;
-        let target = now_ns.saturating_sub(origin);
-        while self.ecu.t_ns() + self.ecu.step_ns() <= target {
-            self.scratch.clear();
-            self.to_plant.deliver(self.ecu.t_ns(), &mut self.scratch);
-            for f in &self.scratch {
-                self.ecu.on_frame(f);
-            }
-            let (faults, wire) = (&mut self.faults, &mut self.to_ctrl);
-            self.ecu.step(|f| {
-                if let Some((f, delay)) = faults.apply(f.t_ns as f64 * 1e-9, f) {
-                    wire.send(f, f.t_ns + WIRE_NS + delay);
-                }
-            });
-        }
-        self.truth.store(&self.ecu.truth(), self.ecu.t_ns());
-        self.scratch.clear();
-        self.to_ctrl.deliver(target, &mut self.scratch);
-        self.inbox.extend(self.scratch.drain(..).map(|mut f| {
-            f.t_ns += origin;
-            f
-        }));
-    }
-}
-
-impl CanBus for SimBus {
-    fn recv(&mut self, now_ns: u64, _wall_ns: u64) -> Recv {
-        if self.inbox.is_empty() {
-            self.advance(now_ns);
-        }
-        self.inbox.pop_front().map_or(Recv::Empty, Recv::Frame)
-    }
-
-    fn send(&mut self, f: &Frame) -> Result<(), i32> {
-        if f.id == BrakeCmd::ID || f.id == BrakeCtrlStatus::ID {
-            let t = self
-                .last_now
-                .saturating_sub(self.origin.unwrap_or(self.last_now));
-            if let Some((f, delay)) = self.faults.apply(t as f64 * 1e-9, *f) {
-                self.to_plant.send(f, t + WIRE_NS + delay);
-            }
-        }
-        Ok(())
-    }
-
-    fn fault(&self) -> Option<FaultCode> {
-        None
     }
 }

@@ -1,9 +1,9 @@
 //! What both command lines share (`felbrake` and `felbrake-lab`, which
-//! includes this file): tracing set up for a terminal or journald,
-//! errors for users, and scenarios by name or file. In the binaries, not the library, because it speaks
+//! includes this file): tracing set up for a terminal or journald, and
+//! errors for users. In the binaries, not the library, because it speaks
 //! anyhow.
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 
 /// Sets up tracing: to journald when started by systemd (JOURNAL_STREAM is
 /// set), to the terminal otherwise; RUST_LOG filters, default info.
@@ -68,17 +68,6 @@ pub fn report_error(e: &anyhow::Error) {
     if std::env::var_os("FELBRAKE_BACKTRACE").is_some() {
         eprintln!("{}", e.backtrace());
     }
-}
-
-/// A built-in scenario by name, or a scenario file by path.
-pub fn load_scenario(name_or_path: &str) -> Result<vplant::Scenario> {
-    if std::path::Path::new(name_or_path).exists() {
-        let text = std::fs::read_to_string(name_or_path)
-            .with_context(|| format!("reading scenario {name_or_path}"))?;
-        return vplant::Scenario::from_toml(&text)
-            .with_context(|| format!("scenario {name_or_path}"));
-    }
-    Ok(vplant::Scenario::builtin(name_or_path)?)
 }
 
 /// The exit code of a command, its error reported as [`report_error`] does.

@@ -9,6 +9,7 @@ use clap::{Parser, Subcommand};
 mod cli;
 mod daemon_cmd;
 mod replay_cmd;
+mod run_cmd;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -36,7 +37,7 @@ enum Command {
     /// mlock (root, CAP_SYS_NICE + CAP_IPC_LOCK, or the systemd unit) unless
     /// allowed to run without. SIGTERM or Ctrl-C stop it after the cycle; a
     /// summary of loop timing and counters is printed at exit.
-    Run(daemon_cmd::RunArgs),
+    Run(run_cmd::RunArgs),
     /// Replay an MCAP log through the same decode, controller and encode
     /// path, and check that it reproduces the log; or a what-if.
     ///

@@ -10,9 +10,8 @@ use std::time::{Duration, Instant};
 
 use can_defs::CtrlState;
 use controller::{ControlNode, Controller};
-use vplant::Scenario;
 
-use crate::bus::{CanBus, SimBus, SocketBus};
+use crate::bus::{CanBus, InProcessBus, NoBus, SocketBus};
 use crate::clock::{Clock, MonotonicClock, SimClock};
 use crate::config::Config;
 use crate::control::{LogSink, LoopOptions, LoopReport, LoopShared, run_loop};
@@ -22,19 +21,29 @@ use crate::rt;
 use crate::weights::{self, Loaded};
 
 /// The bus to run on.
-#[derive(Debug, Clone)]
-pub enum BusChoice {
+#[derive(Debug)]
+pub enum BusChoice<B = NoBus> {
     /// The configured SocketCAN interface.
     Socket,
-    /// The in-process bus with this scenario's virtual vehicle; `realtime`
-    /// runs it on the monotonic clock, otherwise on simulated time as fast
-    /// as the CPU allows.
-    Sim {
-        /// The scenario.
-        scenario: Box<Scenario>,
-        /// Real time or simulated time.
-        realtime: bool,
-    },
+    /// A bus the caller brings, in this process (the lab's virtual car).
+    InProcess(InProcess<B>),
+}
+
+/// A bus in this process: `realtime` runs the loop on the monotonic clock,
+/// otherwise on simulated time as fast as the CPU allows.
+#[derive(Debug)]
+pub struct InProcess<B> {
+    /// The bus.
+    pub bus: B,
+    /// Real time or simulated time.
+    pub realtime: bool,
+}
+
+impl<B: InProcessBus> BusChoice<B> {
+    /// `bus`, in this process, on real or simulated time.
+    pub fn in_process(bus: B, realtime: bool) -> Self {
+        Self::InProcess(InProcess { bus, realtime })
+    }
 }
 
 /// Options that are not in the configuration file.
@@ -128,15 +137,15 @@ fn utc_stamp(wall_ns: u64) -> String {
 }
 
 /// Runs the daemon until `stop` is set (or `max_cycles`).
-pub fn run(
+pub fn run<B: InProcessBus + Send + 'static>(
     cfg: &Config,
     config_text: &str,
-    bus: BusChoice,
+    bus: BusChoice<B>,
     opts: &RunOptions,
     stop: Arc<AtomicBool>,
 ) -> Result<RunReport, RunError> {
     let mono = MonotonicClock;
-    let simulated = matches!(bus, BusChoice::Sim { .. });
+    let simulated = matches!(bus, BusChoice::InProcess(_));
     let loaded = weights::load(&cfg.paths.weights, cfg.controller.network.seed);
     let weights_source = match &loaded {
         Loaded::FromFile(_) => format!("loaded from {}", cfg.paths.weights.display()),
@@ -157,9 +166,9 @@ pub fn run(
 
     // The log, before anything that could need reporting.
     let (sim_time, wall_minus_mono) = match &bus {
-        BusChoice::Sim {
+        BusChoice::InProcess(InProcess {
             realtime: false, ..
-        } => {
+        }) => {
             let c = SimClock::new();
             (true, i128::from(c.wall_ns()) - i128::from(c.now_ns()))
         }
@@ -189,15 +198,12 @@ pub fn run(
         meta.insert("period_ns".to_string(), cfg.period_ns().to_string());
         let bus_name = match &bus {
             BusChoice::Socket => format!("socketcan:{}", cfg.can.interface),
-            BusChoice::Sim { scenario, realtime } => {
-                meta.insert(
-                    "scenario".to_string(),
-                    toml::to_string(scenario.as_ref()).unwrap_or_default(),
-                );
+            BusChoice::InProcess(p) => {
+                meta.extend(p.bus.log_metadata());
                 format!(
-                    "sim:{}{}",
-                    scenario.name,
-                    if *realtime { ":realtime" } else { "" }
+                    "{}{}",
+                    p.bus.log_name(),
+                    if p.realtime { ":realtime" } else { "" }
                 )
             }
         };
@@ -265,10 +271,10 @@ pub fn run(
     // Shallow CPU idle states while the loop runs (real time only).
     let on_real_time = !matches!(
         bus,
-        BusChoice::Sim {
+        BusChoice::InProcess(InProcess {
             realtime: false,
             ..
-        }
+        })
     );
     let us = cfg.control_loop.cpu_dma_latency_us;
     let _dma = if on_real_time && us >= 0 {
@@ -303,8 +309,9 @@ pub fn run(
                 Err(e) => Err(e),
             }
         }
-        BusChoice::Sim { scenario, realtime } => {
-            let b = SimBus::new(&scenario);
+        BusChoice::InProcess(InProcess {
+            bus: b, realtime, ..
+        }) => {
             if realtime || !sim_time {
                 control_thread(cfg, opts, b, mono, node, sink, &stop, text.as_ref())
             } else {

@@ -1,7 +1,8 @@
 //! The program for the car links only what it runs: its dependency tree
 //! (`cargo tree -e normal`, what the ECU build links) holds no plotting,
-//! fonts or image codecs, no thread pool, no progress bars (issue 14);
-//! those are the lab's (`felbrake-lab`).
+//! fonts or image codecs, no thread pool, no progress bars, no virtual
+//! vehicle and no async runtime (issue 14); those are the lab's
+//! (`felbrake-lab`) and the bench's (`vplant`).
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 /// Crates that must not be in the ECU program, and why.
@@ -18,6 +19,12 @@ const NOT_ON_THE_CAR: &[(&str, &str)] = &[
     ("rayon-core", "a thread pool"),
     ("indicatif", "progress bars"),
     ("felbrake-lab", "the lab"),
+    ("vplant", "the virtual vehicle"),
+    (
+        "tokio",
+        "an async runtime (socketcan's tokio feature is vplant's)",
+    ),
+    ("futures", "an async runtime"),
 ];
 
 /// The names of the crates in `felbrake`'s normal dependency tree.
@@ -54,7 +61,7 @@ fn ecu_tree() -> Vec<String> {
 }
 
 #[test]
-fn the_ecu_program_links_no_plotting_no_thread_pool_and_no_progress_bars() {
+fn the_ecu_program_links_no_plotting_no_thread_pool_no_progress_bars_and_no_plant() {
     let tree = ecu_tree();
     // The tree is read: the crates the car does run are in it.
     for needed in ["felbrake", "controller", "can-defs", "socketcan", "mcap"] {

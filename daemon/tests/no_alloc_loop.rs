@@ -10,10 +10,10 @@ use std::cell::Cell;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use controller::{ControlNode, Controller};
-use felbrake::bus::SimBus;
 use felbrake::clock::SimClock;
 use felbrake::control::{LogSink, LoopOptions, LoopShared, run_loop};
 use vplant::Scenario;
+use vplant::SimBus;
 
 struct Counting;
 

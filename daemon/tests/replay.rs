@@ -31,10 +31,10 @@ fn record_with(dir: &Path, cycles: u64, change: impl FnOnce(&mut Config)) -> Vec
     );
     let mut cfg = Config::from_toml(&text, Path::new("t.toml")).unwrap();
     change(&mut cfg);
-    let bus = BusChoice::Sim {
-        scenario: Box::new(Scenario::builtin("step2").unwrap()),
-        realtime: false,
-    };
+    let bus = BusChoice::in_process(
+        vplant::SimBus::new(&Scenario::builtin("step2").unwrap()),
+        false,
+    );
     let opts = RunOptions {
         max_cycles: Some(cycles),
         log_prefix: Some("rec".into()),

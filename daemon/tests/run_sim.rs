@@ -28,10 +28,10 @@ fn config(dir: &Path, extra: &str) -> (Config, String) {
 }
 
 fn run_sim(cfg: &Config, text: &str, scenario: &str, cycles: u64) -> RunReport {
-    let bus = BusChoice::Sim {
-        scenario: Box::new(Scenario::builtin(scenario).unwrap()),
-        realtime: false,
-    };
+    let bus = BusChoice::in_process(
+        vplant::SimBus::new(&Scenario::builtin(scenario).unwrap()),
+        false,
+    );
     let opts = RunOptions {
         max_cycles: Some(cycles),
         log_prefix: Some("run".into()),

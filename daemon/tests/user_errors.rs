@@ -52,8 +52,6 @@ fn a_log_dir_that_is_a_file_and_a_weights_path_that_is_a_dir_are_refused_before_
             .join("../systemd/felbrake.toml")
             .to_str()
             .unwrap(),
-        "--sim",
-        "step2",
         "--allow-non-realtime",
         "--max-cycles",
         "3",
@@ -89,4 +87,38 @@ fn a_value_of_megabytes_is_named_not_repeated() {
         err.contains("bytes more") && !err.contains("backtrace"),
         "{err}"
     );
+}
+
+#[test]
+fn controller_from_reads_a_scenario_files_controller_table_and_names_what_is_wrong() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let cfg = root.join("systemd/felbrake.toml");
+    let dir = tempfile::tempdir().unwrap();
+    let not_a_dir = dir.path().join("a-file");
+    std::fs::write(&not_a_dir, "").unwrap();
+    let run = |scenario: &Path| {
+        felbrake(&[
+            "run",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--controller-from",
+            scenario.to_str().unwrap(),
+            "--log-dir",
+            not_a_dir.to_str().unwrap(),
+        ])
+    };
+    // A built-in scenario's file: its [controller] is read and valid, so
+    // what stops the run is the next check, before any work.
+    let err = one_clean_line(&run(&root.join("vplant/scenarios/step2.toml")));
+    assert!(err.contains("log.dir"), "{err}");
+    // A [controller] out of range, or a name that is not a file: named.
+    let bad = dir.path().join("bad.toml");
+    std::fs::write(&bad, "name = \"bad\"\n[controller]\neta = -1.0\n").unwrap();
+    let err = one_clean_line(&run(&bad));
+    assert!(
+        err.contains("controller.eta") && err.contains("bad.toml"),
+        "{err}"
+    );
+    let err = one_clean_line(&run(Path::new("step2")));
+    assert!(err.contains("reading step2"), "{err}");
 }

@@ -13,6 +13,9 @@ use controller::{G_MPS2, Pattern};
 mod cli;
 mod experiment_cmd;
 mod plot_cmd;
+#[path = "../../daemon/src/run_cmd.rs"]
+mod run_cmd;
+mod run_sim;
 mod sim;
 
 #[derive(Parser, Debug)]
@@ -32,6 +35,11 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    /// Run the daemon's own loop, logger and weights (what `felbrake run`
+    /// does on the car) against a scenario's virtual car on the in-process
+    /// bus: on simulated time as fast as the CPU allows, or with --realtime
+    /// on the real clock, under SCHED_FIFO where permitted.
+    Run(run_sim::SimRunArgs),
     /// Brake the virtual car to a stop in the lockstep simulation and print
     /// the result.
     ///
@@ -120,6 +128,7 @@ fn run() -> Result<()> {
         "info"
     });
     cli::quiet_broken_pipe(match args.command {
+        Command::Run(a) => run_sim::run(&a),
         Command::Sim(a) => sim::run(&a),
         Command::Plot(a) => plot_cmd::run(&a),
         Command::Experiment(cmd) => experiment_cmd::run(&cmd),

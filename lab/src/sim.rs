@@ -44,6 +44,16 @@ pub struct SimArgs {
     pub first_cycle_ms: Option<f64>,
 }
 
+/// A built-in scenario by name, or a scenario file by path.
+pub fn load_scenario(name_or_path: &str) -> Result<Scenario> {
+    if Path::new(name_or_path).exists() {
+        let text = std::fs::read_to_string(name_or_path)
+            .with_context(|| format!("reading scenario {name_or_path}"))?;
+        return Scenario::from_toml(&text).with_context(|| format!("scenario {name_or_path}"));
+    }
+    Ok(Scenario::builtin(name_or_path)?)
+}
+
 fn print_summary(out: &mut impl Write, trial: u32, s: &Summary) -> Result<()> {
     writeln!(
         out,
@@ -159,10 +169,7 @@ fn write_log(sc: &Scenario, start: &Network, dir: &Path) -> Result<()> {
     cfg.paths.weights = tmp.path().join("weights.json");
     std::fs::write(&cfg.paths.weights, start.to_json()).context("writing the starting weights")?;
     let text = toml::to_string(&cfg).context("the configuration as TOML")?;
-    let bus = felbrake::run::BusChoice::Sim {
-        scenario: Box::new(sc.clone()),
-        realtime: false,
-    };
+    let bus = felbrake::run::BusChoice::in_process(vplant::SimBus::new(sc), false);
     let cycles = (sc.end.max_s * 10.0).ceil() as u64;
     let opts = felbrake::run::RunOptions {
         max_cycles: Some(cycles.max(1)),
@@ -184,7 +191,7 @@ fn write_log(sc: &Scenario, start: &Network, dir: &Path) -> Result<()> {
 
 /// Runs `felbrake-lab sim`.
 pub fn run(a: &SimArgs) -> Result<()> {
-    let sc = crate::cli::load_scenario(&a.scenario)?;
+    let sc = load_scenario(&a.scenario)?;
     let mut ctrl = match a.weights.as_str() {
         "shipped" => Controller::with_network(
             sc.controller,

@@ -23,10 +23,10 @@ fn write_log(dir: &Path) -> std::path::PathBuf {
         dir.join("weights.json")
     );
     let cfg = Config::from_toml(&text, Path::new("test.toml")).unwrap();
-    let bus = BusChoice::Sim {
-        scenario: Box::new(Scenario::builtin("step2").unwrap()),
-        realtime: false,
-    };
+    let bus = BusChoice::in_process(
+        vplant::SimBus::new(&Scenario::builtin("step2").unwrap()),
+        false,
+    );
     let opts = RunOptions {
         max_cycles: Some(120),
         log_prefix: Some("drive".into()),

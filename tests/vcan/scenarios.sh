@@ -29,10 +29,13 @@ vcan_up() {
 }
 
 # start_felbrake DIR SCENARIO: felbrake on $IFACE with the scenario's
-# controller settings and the weights learned in the lockstep runs.
+# controller settings (a built-in name: its file, copied to $DATA by
+# tests/vcan/run; or a file) and the weights learned in the lockstep runs.
 start_felbrake() {
     cp "$DATA/step1.json" "$1/weights.json"
-    felbrake run --config "$DATA/felbrake.toml" --interface "$IFACE" --controller-from "$2" \
+    sc=$2
+    case $sc in */*) ;; *) sc=$DATA/$sc.toml ;; esac
+    felbrake run --config "$DATA/felbrake.toml" --interface "$IFACE" --controller-from "$sc" \
         --weights "$1/weights.json" --log-dir "$1/log" --log-prefix felbrake \
         --report-json "$1/report.json" >"$1/felbrake.out" 2>"$1/felbrake.err" &
     FB=$!

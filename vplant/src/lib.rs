@@ -10,7 +10,9 @@
 //! - [`ecu`]: the car's side of the bus (sends the sensors at their periods,
 //!   applies BRAKE_CMD like a real brake unit), pure and clocked by the caller;
 //! - [`lockstep`]: the controller node and the car in one process, frames
-//!   passing as bytes, deterministic.
+//!   passing as bytes, deterministic;
+//! - [`simbus`]: the car as a bus for a control loop on its own clock (the
+//!   daemon's loop in the lab and in its tests).
 //!
 //! The `vplant` binary runs the same [`ecu::VehicleEcu`] in real time on a
 //! SocketCAN interface.
@@ -24,6 +26,7 @@ pub mod metrics;
 pub mod rng;
 pub mod scenario;
 pub mod sensors;
+pub mod simbus;
 pub mod vehicle;
 pub mod wire;
 
@@ -32,3 +35,4 @@ pub use lockstep::{
     CycleRecord, EndReason, Lockstep, NoObserver, Observer, Summary, TruthRecorder,
 };
 pub use scenario::{Scenario, ScenarioError};
+pub use simbus::{SimBus, TruthCell};

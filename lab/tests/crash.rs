@@ -12,7 +12,7 @@ use std::time::Duration;
 use felbrake::logread::LogFile;
 use felbrake::record::{CycleJson, WeightsJson, WeightsReason, topic};
 
-const FELBRAKE: &str = env!("CARGO_BIN_EXE_felbrake");
+const FELBRAKE: &str = env!("CARGO_BIN_EXE_felbrake-lab");
 
 fn config(dir: &Path) -> std::path::PathBuf {
     // 10 ms cycles, chunks finished every 10 ms, weights saved on every
@@ -29,7 +29,7 @@ fn config(dir: &Path) -> std::path::PathBuf {
     p
 }
 
-/// `felbrake run --sim step2 --realtime` with `cfg`, its log files named
+/// `felbrake-lab run --sim step2 --realtime` with `cfg`, its log files named
 /// after `prefix`; stdout dropped, stderr piped.
 fn realtime_step2(cfg: &Path, prefix: &str) -> Command {
     let mut c = Command::new(FELBRAKE);

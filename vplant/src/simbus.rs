@@ -1,0 +1,147 @@
+//! The in-process bus: the scenario's virtual vehicle on the control loop's
+//! own clock, for `felbrake-lab run --sim` and the daemon's tests. The car
+//! is stepped up to the loop's time whenever the loop reads, with the
+//! scenario's wire faults; nothing allocates once running.
+
+use std::collections::VecDeque;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use can_defs::bus::{CanBus, InProcessBus, Recv};
+use can_defs::{BrakeCmd, BrakeCtrlStatus, FaultCode, Frame, Message};
+
+use crate::rng::Rng;
+use crate::wire::{WIRE_NS, Wire, WireFaults};
+use crate::{Scenario, Truth, VehicleEcu};
+
+/// The in-process bus: the scenario's virtual vehicle, stepped up to the
+/// loop's clock whenever the loop reads, with the scenario's wire faults.
+/// The vehicle's time 0 is the loop's time at the first read.
+#[derive(Debug)]
+pub struct SimBus {
+    ecu: VehicleEcu,
+    origin: Option<u64>,
+    last_now: u64,
+    to_ctrl: Wire,
+    to_plant: Wire,
+    faults: WireFaults,
+    inbox: VecDeque<Frame>,
+    scratch: Vec<Frame>,
+    truth: Arc<TruthCell>,
+    name: String,
+    scenario_toml: String,
+}
+
+/// The latest ground truth of the in-process bus, readable from another
+/// thread without locks.
+#[derive(Debug, Default)]
+pub struct TruthCell {
+    v_mps: AtomicU64,
+    gap_m: AtomicU64,
+    t_ns: AtomicU64,
+}
+
+impl TruthCell {
+    fn store(&self, t: &Truth, t_ns: u64) {
+        self.v_mps.store(t.v_mps.to_bits(), Ordering::Relaxed);
+        self.gap_m.store(t.gap_m.to_bits(), Ordering::Relaxed);
+        self.t_ns.store(t_ns, Ordering::Release);
+    }
+    /// Speed, m/s.
+    pub fn v_mps(&self) -> f64 {
+        f64::from_bits(self.v_mps.load(Ordering::Relaxed))
+    }
+    /// Gap to the lead vehicle, m.
+    pub fn gap_m(&self) -> f64 {
+        f64::from_bits(self.gap_m.load(Ordering::Relaxed))
+    }
+    /// Simulated time, ns.
+    pub fn t_ns(&self) -> u64 {
+        self.t_ns.load(Ordering::Acquire)
+    }
+}
+
+impl SimBus {
+    /// The scenario's car on a bus that follows the loop's clock.
+    pub fn new(sc: &Scenario) -> Self {
+        Self {
+            ecu: VehicleEcu::new(sc),
+            origin: None,
+            last_now: 0,
+            to_ctrl: Wire::with_capacity(256),
+            to_plant: Wire::with_capacity(16),
+            faults: WireFaults::new(&sc.faults, Rng::new(sc.seed, 2)),
+            inbox: VecDeque::with_capacity(256),
+            scratch: Vec::with_capacity(256),
+            truth: Arc::new(TruthCell::default()),
+            name: sc.name.clone(),
+            scenario_toml: toml::to_string(sc).unwrap_or_default(),
+        }
+    }
+
+    /// The latest ground truth, shared.
+    pub fn truth(&self) -> Arc<TruthCell> {
+        Arc::clone(&self.truth)
+    }
+
+    /// Steps the car up to the loop's time `now_ns`.
+    fn advance(&mut self, now_ns: u64) {
+        let origin = *self.origin.get_or_insert(now_ns);
+        self.last_now = now_ns;
+        let target = now_ns.saturating_sub(origin);
+        while self.ecu.t_ns() + self.ecu.step_ns() <= target {
+            self.scratch.clear();
+            self.to_plant.deliver(self.ecu.t_ns(), &mut self.scratch);
+            for f in &self.scratch {
+                self.ecu.on_frame(f);
+            }
+            let (faults, wire) = (&mut self.faults, &mut self.to_ctrl);
+            self.ecu.step(|f| {
+                if let Some((f, delay)) = faults.apply(f.t_ns as f64 * 1e-9, f) {
+                    wire.send(f, f.t_ns + WIRE_NS + delay);
+                }
+            });
+        }
+        self.truth.store(&self.ecu.truth(), self.ecu.t_ns());
+        self.scratch.clear();
+        self.to_ctrl.deliver(target, &mut self.scratch);
+        self.inbox.extend(self.scratch.drain(..).map(|mut f| {
+            f.t_ns += origin;
+            f
+        }));
+    }
+}
+
+impl CanBus for SimBus {
+    fn recv(&mut self, now_ns: u64, _wall_ns: u64) -> Recv {
+        if self.inbox.is_empty() {
+            self.advance(now_ns);
+        }
+        self.inbox.pop_front().map_or(Recv::Empty, Recv::Frame)
+    }
+
+    fn send(&mut self, f: &Frame) -> Result<(), i32> {
+        if f.id == BrakeCmd::ID || f.id == BrakeCtrlStatus::ID {
+            let t = self
+                .last_now
+                .saturating_sub(self.origin.unwrap_or(self.last_now));
+            if let Some((f, delay)) = self.faults.apply(t as f64 * 1e-9, *f) {
+                self.to_plant.send(f, t + WIRE_NS + delay);
+            }
+        }
+        Ok(())
+    }
+
+    fn fault(&self) -> Option<FaultCode> {
+        None
+    }
+}
+
+impl InProcessBus for SimBus {
+    fn log_name(&self) -> String {
+        format!("sim:{}", self.name)
+    }
+    fn log_metadata(&self) -> Vec<(String, String)> {
+        vec![("scenario".to_string(), self.scenario_toml.clone())]
+    }
+}
