@@ -38,6 +38,11 @@ pub trait InProcessBus: CanBus {
     fn log_metadata(&self) -> Vec<(String, String)> {
         Vec::new()
     }
+    /// On simulated time, where the loop's clock starts: the bus's own
+    /// time of the first cycle, so that the two clocks agree.
+    fn sim_start_ns(&self) -> u64 {
+        0
+    }
 }
 
 /// No bus at all: the type of a choice that cannot be made (the ECU

@@ -153,7 +153,7 @@ fn per_hour(dir: &std::path::Path, compression: &str, cycles: u64) {
         max_cycles: Some(cycles),
         log_prefix: Some("hour".into()),
     };
-    let bus = BusChoice::in_process(vplant::SimBus::new(&sc), false);
+    let bus = BusChoice::in_process(vplant::SimBus::new(&sc, cfg.period_ns()), false);
     let Ok(r) = run(&cfg, &text, bus, &opts, Arc::new(AtomicBool::new(false))) else {
         return;
     };

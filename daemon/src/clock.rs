@@ -79,6 +79,13 @@ impl SimClock {
     pub fn new() -> Self {
         Self::default()
     }
+
+    /// A clock at `ns`.
+    pub fn at(ns: u64) -> Self {
+        Self {
+            now: Arc::new(AtomicU64::new(ns)),
+        }
+    }
 }
 
 impl Clock for SimClock {

@@ -136,7 +136,9 @@ fn utc_stamp(wall_ns: u64) -> String {
     )
 }
 
-/// Runs the daemon until `stop` is set (or `max_cycles`).
+/// Runs the daemon until `stop` is set (or `max_cycles`): the weights, the
+/// log, the process's real-time set-up, the loop in its thread, and what is
+/// left to do at the end, each a step below.
 pub fn run<B: InProcessBus + Send + 'static>(
     cfg: &Config,
     config_text: &str,
@@ -144,102 +146,16 @@ pub fn run<B: InProcessBus + Send + 'static>(
     opts: &RunOptions,
     stop: Arc<AtomicBool>,
 ) -> Result<RunReport, RunError> {
-    let mono = MonotonicClock;
-    let simulated = matches!(bus, BusChoice::InProcess(_));
-    let loaded = weights::load(&cfg.paths.weights, cfg.controller.network.seed);
-    let weights_source = match &loaded {
-        Loaded::FromFile(_) => format!("loaded from {}", cfg.paths.weights.display()),
-        Loaded::Shipped(_) => format!(
-            "the shipped weights (no {} yet; learning is saved there)",
-            cfg.paths.weights.display()
-        ),
-        Loaded::Replaced(_, why) => {
-            tracing::error!("weights file unusable, replaced by the shipped weights: {why}");
-            format!("the shipped weights: the file was unusable: {why}")
-        }
-    };
-    tracing::info!("weights: {weights_source}");
+    let (loaded, weights_source) = load_weights(cfg);
     let node = ControlNode::new(
         Controller::with_network(cfg.controller, loaded.network()),
         cfg.can_rx,
     );
-
     // The log, before anything that could need reporting.
-    let (sim_time, wall_minus_mono) = match &bus {
-        BusChoice::InProcess(InProcess {
-            realtime: false, ..
-        }) => {
-            let c = SimClock::new();
-            (true, i128::from(c.wall_ns()) - i128::from(c.now_ns()))
-        }
-        _ => (
-            false,
-            i128::from(mono.wall_ns()) - i128::from(mono.now_ns()),
-        ),
-    };
-    let (sink, logger, text) = if cfg.log.enabled {
-        let (tx, rx) = rtrb::RingBuffer::new(cfg.log.queue_capacity);
-        let wall_start = if sim_time {
-            SimClock::new().wall_ns()
-        } else {
-            mono.wall_ns()
-        };
-        let mut meta = BTreeMap::new();
-        meta.insert("toml".to_string(), config_text.to_string());
-        meta.insert(
-            "effective".to_string(),
-            serde_json::to_string(cfg).unwrap_or_default(),
-        );
-        meta.insert(
-            "felbrake_version".to_string(),
-            env!("CARGO_PKG_VERSION").to_string(),
-        );
-        meta.insert("weights_source".to_string(), weights_source.clone());
-        meta.insert("period_ns".to_string(), cfg.period_ns().to_string());
-        let bus_name = match &bus {
-            BusChoice::Socket => format!("socketcan:{}", cfg.can.interface),
-            BusChoice::InProcess(p) => {
-                meta.extend(p.bus.log_metadata());
-                format!(
-                    "{}{}",
-                    p.bus.log_name(),
-                    if p.realtime { ":realtime" } else { "" }
-                )
-            }
-        };
-        meta.insert("bus".to_string(), bus_name);
-        let prefix = opts
-            .log_prefix
-            .clone()
-            .unwrap_or_else(|| format!("felbrake-{}", utc_stamp(wall_start)));
-        let lo = LoggerOptions {
-            dir: cfg.log.dir.clone(),
-            prefix,
-            max_file_bytes: cfg.log.max_file_mib.saturating_mul(1 << 20),
-            compression: cfg.log.compression,
-            flush_interval: Duration::from_millis(cfg.log.flush_interval_ms),
-            sync_interval: Duration::from_millis(cfg.log.sync_interval_ms),
-            metadata: vec![("felbrake.config".to_string(), meta)],
-            wall_minus_mono_ns: wall_minus_mono,
-            single_file: false,
-            weights_path: Some(cfg.paths.weights.clone()),
-        };
-        let (logger, text) = Logger::spawn(lo, rx).map_err(|source| RunError::Log {
-            dir: cfg.log.dir.display().to_string(),
-            source,
-        })?;
-        let sink = if sim_time {
-            LogSink::lossless(tx)
-        } else {
-            LogSink::new(Some(tx))
-        };
-        (sink, Some(logger), Some(text))
-    } else {
-        (LogSink::new(None), None, None)
-    };
+    let (sink, logger, text) = start_log(cfg, config_text, &bus, opts, &weights_source)?;
     let say = |lvl: u8, msg: &str| {
         if let Some(t) = &text {
-            t.line(lvl, mono.wall_ns(), msg);
+            t.line(lvl, MonotonicClock.wall_ns(), msg);
         }
     };
     if let Loaded::Replaced(_, why) = &loaded {
@@ -248,87 +164,19 @@ pub fn run<B: InProcessBus + Send + 'static>(
             &format!("weights file unusable, replaced by a fresh initialisation: {why}"),
         );
     }
-
-    // Memory locking, for the whole process.
-    let mut memory_locked = false;
-    if cfg.control_loop.lock_memory {
-        match rt::lock_memory() {
-            Ok(()) => memory_locked = true,
-            Err(e) if cfg.control_loop.allow_non_realtime => {
-                tracing::warn!("{e}; running on without locked memory (loop.allow_non_realtime)");
-                say(
-                    level::WARNING,
-                    &format!("running without locked memory: {e}"),
-                );
-            }
-            Err(e) => {
-                finish_logger(logger);
-                return Err(e.into());
-            }
-        }
-    }
-
-    // Shallow CPU idle states while the loop runs (real time only).
-    let on_real_time = !matches!(
-        bus,
-        BusChoice::InProcess(InProcess {
-            realtime: false,
-            ..
-        })
-    );
-    let us = cfg.control_loop.cpu_dma_latency_us;
-    let _dma = if on_real_time && us >= 0 {
-        match rt::hold_cpu_dma_latency(us.unsigned_abs()) {
-            Ok(h) => Some(h),
-            Err(e) => {
-                let msg = format!(
-                    "cannot hold /dev/cpu_dma_latency at {us} µs ({e}): wake-ups from deep idle states will be late; {}",
-                    rt::HOW_TO_GRANT_DMA_LATENCY
-                );
-                tracing::warn!("{msg}");
-                say(level::WARNING, &msg);
-                None
-            }
-        }
-    } else {
-        None
-    };
-
-    let result = match bus {
-        BusChoice::Socket => {
-            let b = SocketBus::open(
-                &cfg.can.interface,
-                Duration::from_millis(cfg.can.reopen_interval_ms),
-            )
-            .map_err(|source| RunError::Can {
-                iface: cfg.can.interface.clone(),
-                source,
-            });
-            match b {
-                Ok(b) => control_thread(cfg, opts, b, mono, node, sink, &stop, text.as_ref()),
-                Err(e) => Err(e),
-            }
-        }
-        BusChoice::InProcess(InProcess {
-            bus: b, realtime, ..
-        }) => {
-            if realtime || !sim_time {
-                control_thread(cfg, opts, b, mono, node, sink, &stop, text.as_ref())
-            } else {
-                control_thread(
-                    cfg,
-                    opts,
-                    b,
-                    SimClock::new(),
-                    node,
-                    sink,
-                    &stop,
-                    text.as_ref(),
-                )
-            }
+    let memory_locked = match lock_memory(cfg, &say) {
+        Ok(locked) => locked,
+        Err(e) => {
+            finish_logger(logger);
+            return Err(e);
         }
     };
-    let (control, node, fifo) = match result {
+    let _dma = (!bus.simulated_time())
+        .then(|| hold_dma_latency(cfg, &say))
+        .flatten();
+    let simulated = matches!(bus, BusChoice::InProcess(_));
+    let (control, node, fifo) = match run_control(cfg, opts, bus, node, sink, &stop, text.as_ref())
+    {
         Ok(r) => r,
         Err(e) => {
             say(level::ERROR, &e.to_string());
@@ -336,7 +184,6 @@ pub fn run<B: InProcessBus + Send + 'static>(
             return Err(e);
         }
     };
-
     // A warning for a real brake unit; the simulated one is gone with us.
     if let Some(note) = shutdown_note(control.final_state) {
         if simulated {
@@ -374,6 +221,185 @@ pub fn run<B: InProcessBus + Send + 'static>(
         weights_saved,
         peak_rss_kib: peak_rss_kib(),
     })
+}
+
+impl<B> BusChoice<B> {
+    /// The loop runs on simulated time (an in-process bus, not real time).
+    fn simulated_time(&self) -> bool {
+        matches!(
+            self,
+            BusChoice::InProcess(InProcess {
+                realtime: false,
+                ..
+            })
+        )
+    }
+}
+
+/// The starting weights, and where they came from (for the log and the
+/// report).
+fn load_weights(cfg: &Config) -> (Loaded, String) {
+    let loaded = weights::load(&cfg.paths.weights, cfg.controller.network.seed);
+    let source = match &loaded {
+        Loaded::FromFile(_) => format!("loaded from {}", cfg.paths.weights.display()),
+        Loaded::Shipped(_) => format!(
+            "the shipped weights (no {} yet; learning is saved there)",
+            cfg.paths.weights.display()
+        ),
+        Loaded::Replaced(_, why) => {
+            tracing::error!("weights file unusable, replaced by the shipped weights: {why}");
+            format!("the shipped weights: the file was unusable: {why}")
+        }
+    };
+    tracing::info!("weights: {source}");
+    (loaded, source)
+}
+
+/// The logger thread with the run's metadata, and the sink the loop pushes
+/// to (lossless on simulated time, where nothing waits for the loop); or
+/// no log.
+fn start_log<B: InProcessBus>(
+    cfg: &Config,
+    config_text: &str,
+    bus: &BusChoice<B>,
+    opts: &RunOptions,
+    weights_source: &str,
+) -> Result<(LogSink, Option<Logger>, Option<TextLog>), RunError> {
+    if !cfg.log.enabled {
+        return Ok((LogSink::new(None), None, None));
+    }
+    let sim_time = bus.simulated_time();
+    let (wall_ns, mono_ns) = if sim_time {
+        let c = SimClock::new();
+        (c.wall_ns(), c.now_ns())
+    } else {
+        (MonotonicClock.wall_ns(), MonotonicClock.now_ns())
+    };
+    let (tx, rx) = rtrb::RingBuffer::new(cfg.log.queue_capacity);
+    let mut meta = BTreeMap::new();
+    meta.insert("toml".to_string(), config_text.to_string());
+    meta.insert(
+        "effective".to_string(),
+        serde_json::to_string(cfg).unwrap_or_default(),
+    );
+    meta.insert(
+        "felbrake_version".to_string(),
+        env!("CARGO_PKG_VERSION").to_string(),
+    );
+    meta.insert("weights_source".to_string(), weights_source.to_string());
+    meta.insert("period_ns".to_string(), cfg.period_ns().to_string());
+    let bus_name = match bus {
+        BusChoice::Socket => format!("socketcan:{}", cfg.can.interface),
+        BusChoice::InProcess(p) => {
+            meta.extend(p.bus.log_metadata());
+            format!(
+                "{}{}",
+                p.bus.log_name(),
+                if p.realtime { ":realtime" } else { "" }
+            )
+        }
+    };
+    meta.insert("bus".to_string(), bus_name);
+    let prefix = opts
+        .log_prefix
+        .clone()
+        .unwrap_or_else(|| format!("felbrake-{}", utc_stamp(wall_ns)));
+    let lo = LoggerOptions {
+        dir: cfg.log.dir.clone(),
+        prefix,
+        max_file_bytes: cfg.log.max_file_mib.saturating_mul(1 << 20),
+        compression: cfg.log.compression,
+        flush_interval: Duration::from_millis(cfg.log.flush_interval_ms),
+        sync_interval: Duration::from_millis(cfg.log.sync_interval_ms),
+        metadata: vec![("felbrake.config".to_string(), meta)],
+        wall_minus_mono_ns: i128::from(wall_ns) - i128::from(mono_ns),
+        single_file: false,
+        weights_path: Some(cfg.paths.weights.clone()),
+    };
+    let (logger, text) = Logger::spawn(lo, rx).map_err(|source| RunError::Log {
+        dir: cfg.log.dir.display().to_string(),
+        source,
+    })?;
+    let sink = if sim_time {
+        LogSink::lossless(tx)
+    } else {
+        LogSink::new(Some(tx))
+    };
+    Ok((sink, Some(logger), Some(text)))
+}
+
+/// Memory locked for the whole process, as configured: whether it is.
+fn lock_memory(cfg: &Config, say: &dyn Fn(u8, &str)) -> Result<bool, RunError> {
+    if !cfg.control_loop.lock_memory {
+        return Ok(false);
+    }
+    match rt::lock_memory() {
+        Ok(()) => Ok(true),
+        Err(e) if cfg.control_loop.allow_non_realtime => {
+            tracing::warn!("{e}; running on without locked memory (loop.allow_non_realtime)");
+            say(
+                level::WARNING,
+                &format!("running without locked memory: {e}"),
+            );
+            Ok(false)
+        }
+        Err(e) => Err(e.into()),
+    }
+}
+
+/// Shallow CPU idle states while the loop runs (real time only): the
+/// handle that holds them, if it could be had.
+fn hold_dma_latency(cfg: &Config, say: &dyn Fn(u8, &str)) -> Option<rt::DmaLatency> {
+    let us = cfg.control_loop.cpu_dma_latency_us;
+    if us < 0 {
+        return None;
+    }
+    match rt::hold_cpu_dma_latency(us.unsigned_abs()) {
+        Ok(h) => Some(h),
+        Err(e) => {
+            let msg = format!(
+                "cannot hold /dev/cpu_dma_latency at {us} µs ({e}): wake-ups from deep idle states will be late; {}",
+                rt::HOW_TO_GRANT_DMA_LATENCY
+            );
+            tracing::warn!("{msg}");
+            say(level::WARNING, &msg);
+            None
+        }
+    }
+}
+
+/// The loop in its thread on the chosen bus and clock: SocketCAN on the
+/// monotonic clock, or the caller's bus on the monotonic or simulated one.
+fn run_control<B: InProcessBus + Send + 'static>(
+    cfg: &Config,
+    opts: &RunOptions,
+    bus: BusChoice<B>,
+    node: ControlNode,
+    sink: LogSink,
+    stop: &Arc<AtomicBool>,
+    text: Option<&TextLog>,
+) -> Result<(LoopReport, ControlNode, bool), RunError> {
+    let sim_time = bus.simulated_time();
+    match bus {
+        BusChoice::Socket => {
+            let b = SocketBus::open(
+                &cfg.can.interface,
+                Duration::from_millis(cfg.can.reopen_interval_ms),
+            )
+            .map_err(|source| RunError::Can {
+                iface: cfg.can.interface.clone(),
+                source,
+            })?;
+            control_thread(cfg, opts, b, MonotonicClock, node, sink, stop, text)
+        }
+        BusChoice::InProcess(InProcess { bus: b, .. }) if sim_time => {
+            let clock = SimClock::at(b.sim_start_ns());
+            control_thread(cfg, opts, b, clock, node, sink, stop, text)
+        }
+        BusChoice::InProcess(InProcess { bus: b, .. }) => {
+            control_thread(cfg, opts, b, MonotonicClock, node, sink, stop, text)
+        }
+    }
 }
 
 fn finish_logger(logger: Option<Logger>) {

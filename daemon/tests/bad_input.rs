@@ -37,7 +37,7 @@ fn a_real_log() -> Vec<u8> {
             dir.path().join("w.json")
         );
         let cfg = Config::from_toml(&text, Path::new("t.toml")).unwrap();
-        let bus = BusChoice::in_process(vplant::SimBus::new(&vplant::Scenario::builtin("step2").unwrap()), false);
+        let bus = BusChoice::in_process(vplant::SimBus::new(&vplant::Scenario::builtin("step2").unwrap(), cfg.period_ns()), false);
         let opts = RunOptions {
             max_cycles: Some(15),
             log_prefix: Some("p".into()),

@@ -55,7 +55,7 @@ static GLOBAL: Counting = Counting;
 /// queue drained by another thread as in the daemon.
 fn allocations(cycles: u64) -> u64 {
     let sc = Scenario::builtin("step2").unwrap();
-    let mut bus = SimBus::new(&sc);
+    let mut bus = SimBus::new(&sc, vplant::lockstep::CONTROL_PERIOD_NS);
     let mut clock = SimClock::new();
     let mut node = ControlNode::new(Controller::new(sc.controller), sc.node);
     let (tx, mut rx) = rtrb::RingBuffer::new(1 << 16);

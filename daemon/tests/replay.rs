@@ -32,7 +32,7 @@ fn record_with(dir: &Path, cycles: u64, change: impl FnOnce(&mut Config)) -> Vec
     let mut cfg = Config::from_toml(&text, Path::new("t.toml")).unwrap();
     change(&mut cfg);
     let bus = BusChoice::in_process(
-        vplant::SimBus::new(&Scenario::builtin("step2").unwrap()),
+        vplant::SimBus::new(&Scenario::builtin("step2").unwrap(), cfg.period_ns()),
         false,
     );
     let opts = RunOptions {

@@ -29,7 +29,7 @@ fn config(dir: &Path, extra: &str) -> (Config, String) {
 
 fn run_sim(cfg: &Config, text: &str, scenario: &str, cycles: u64) -> RunReport {
     let bus = BusChoice::in_process(
-        vplant::SimBus::new(&Scenario::builtin(scenario).unwrap()),
+        vplant::SimBus::new(&Scenario::builtin(scenario).unwrap(), cfg.period_ns()),
         false,
     );
     let opts = RunOptions {

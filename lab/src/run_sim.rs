@@ -42,6 +42,6 @@ pub fn run(a: &SimRunArgs) -> Result<()> {
             "simulated time"
         }
     );
-    let bus = BusChoice::in_process(SimBus::new(&sc), a.realtime);
+    let bus = BusChoice::in_process(SimBus::new(&sc, cfg.period_ns()), a.realtime);
     run_on(&a.run, &cfg, &text, bus, &where_, max_cycles)
 }

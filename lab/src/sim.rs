@@ -154,7 +154,7 @@ impl Observer for TruthCsv {
 
 /// The last trial again, through the daemon's loop on the in-process bus,
 /// logged to MCAP in `dir`: from the weights the last trial started with.
-fn write_log(sc: &Scenario, start: &Network, dir: &Path) -> Result<()> {
+fn write_log(sc: &Scenario, start: &Network, dir: &Path, first_cycle_ns: u64) -> Result<()> {
     use std::sync::Arc;
     use std::sync::atomic::AtomicBool;
     let tmp = tempfile::tempdir().context("a temporary directory for the weights")?;
@@ -169,7 +169,7 @@ fn write_log(sc: &Scenario, start: &Network, dir: &Path) -> Result<()> {
     cfg.paths.weights = tmp.path().join("weights.json");
     std::fs::write(&cfg.paths.weights, start.to_json()).context("writing the starting weights")?;
     let text = toml::to_string(&cfg).context("the configuration as TOML")?;
-    let bus = felbrake::run::BusChoice::in_process(vplant::SimBus::new(sc), false);
+    let bus = felbrake::run::BusChoice::in_process(vplant::SimBus::new(sc, first_cycle_ns), false);
     let cycles = (sc.end.max_s * 10.0).ceil() as u64;
     let opts = felbrake::run::RunOptions {
         max_cycles: Some(cycles.max(1)),
@@ -236,7 +236,10 @@ pub fn run(a: &SimArgs) -> Result<()> {
         ctrl = sim.into_controller();
     }
     if let Some(dir) = &a.log_dir {
-        write_log(&sc, &last_start, dir)?;
+        let first = a
+            .first_cycle_ms
+            .map_or(vplant::lockstep::CONTROL_PERIOD_NS, |ms| (ms * 1e6) as u64);
+        write_log(&sc, &last_start, dir, first)?;
     }
     if let Some(p) = &a.save_weights {
         std::fs::write(p, ctrl.network().to_json())

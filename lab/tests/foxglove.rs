@@ -24,7 +24,7 @@ fn write_log(dir: &Path) -> std::path::PathBuf {
     );
     let cfg = Config::from_toml(&text, Path::new("test.toml")).unwrap();
     let bus = BusChoice::in_process(
-        vplant::SimBus::new(&Scenario::builtin("step2").unwrap()),
+        vplant::SimBus::new(&Scenario::builtin("step2").unwrap(), cfg.period_ns()),
         false,
     );
     let opts = RunOptions {

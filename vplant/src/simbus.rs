@@ -20,7 +20,10 @@ use crate::{Scenario, Truth, VehicleEcu};
 #[derive(Debug)]
 pub struct SimBus {
     ecu: VehicleEcu,
+    /// The loop's time of the car's time 0, set at the first read.
     origin: Option<u64>,
+    /// The car's time at the loop's first read.
+    first_cycle_ns: u64,
     last_now: u64,
     to_ctrl: Wire,
     to_plant: Wire,
@@ -62,11 +65,17 @@ impl TruthCell {
 }
 
 impl SimBus {
-    /// The scenario's car on a bus that follows the loop's clock.
-    pub fn new(sc: &Scenario) -> Self {
+    /// The scenario's car on a bus that follows the loop's clock, the
+    /// loop's first read at `first_cycle_ns` of the car's time: one period,
+    /// as in the lockstep simulation ([`crate::Lockstep::with_period`]), so
+    /// that the two see the same drive cycle for cycle. A loop that starts
+    /// earlier than that on its own clock (simulated time from 0) starts
+    /// the car with it instead.
+    pub fn new(sc: &Scenario, first_cycle_ns: u64) -> Self {
         Self {
             ecu: VehicleEcu::new(sc),
             origin: None,
+            first_cycle_ns,
             last_now: 0,
             to_ctrl: Wire::with_capacity(256),
             to_plant: Wire::with_capacity(16),
@@ -86,7 +95,8 @@ impl SimBus {
 
     /// Steps the car up to the loop's time `now_ns`.
     fn advance(&mut self, now_ns: u64) {
-        let origin = *self.origin.get_or_insert(now_ns);
+        let head = self.first_cycle_ns;
+        let origin = *self.origin.get_or_insert(now_ns.saturating_sub(head));
         self.last_now = now_ns;
         let target = now_ns.saturating_sub(origin);
         while self.ecu.t_ns() + self.ecu.step_ns() <= target {
@@ -143,5 +153,8 @@ impl InProcessBus for SimBus {
     }
     fn log_metadata(&self) -> Vec<(String, String)> {
         vec![("scenario".to_string(), self.scenario_toml.clone())]
+    }
+    fn sim_start_ns(&self) -> u64 {
+        self.first_cycle_ns
     }
 }
