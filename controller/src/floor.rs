@@ -17,9 +17,16 @@
 //! downgrade), so the margin is on the brake's share only.
 //!
 //! The supervisor raises the command towards the floor's current at a
-//! bounded jerk (2.5 m/s^3) while the deceleration needed is within the
-//! brake's capacity share, the margin paying for the ramp, and at once
-//! beyond it.
+//! bounded jerk (2.5 m/s^3), the margin paying for the ramp, and at once
+//! only where the deceleration needed is above [`NEAR_CAPACITY`] (0.9) of
+//! what the brake can give. Engaging at the capacity share (0.8) is not
+//! being near the capacity: a ramp of `da` at jerk `j` costs about
+//! `da^2 / 2 j` of speed, `v da^2 / 2 j` of distance, which raises `a_req`
+//! by that times `a_req / r v`, a few per cent for `da` of 1 m/s^2 at
+//! 10 m/s with 20 m to go; with 10 % of the capacity in hand that is
+//! affordable. Applied at once there, the floor's step was the largest
+//! 1 s jerk of the sweep's weak brakes (0.93 m/s^3 beyond the pattern's
+//! own, now 0.83).
 //!
 //! Recomputed every cycle, the floor is itself a stopping law: holding
 //! `a = a_req + m (a_req - c)` gives `d(v^2)/dr = (1 + m) v^2 / r - 2 m c`,
@@ -35,6 +42,10 @@ use crate::estimate::Estimate;
 
 /// Smallest distance `a_req` is computed over, m.
 const R_MIN_M: f64 = 0.05;
+
+/// Share of the brake's capacity above which the floor's current is applied
+/// at once rather than ramped (see the module doc).
+pub const NEAR_CAPACITY: f64 = 0.9;
 
 /// What the floor found this cycle.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -138,7 +149,7 @@ pub fn floor(cfg: &ControllerConfig, model: &BrakeModel, inp: &FloorInput) -> Fl
     f.active = true;
     f.i_floor_a = model.current_for(a_want).min(cfg.i_max_a);
     f.beyond_capacity = capacity < a_want;
-    f.near_capacity = f.a_req_mps2 > cfg.a_capacity_share * capacity;
+    f.near_capacity = f.a_req_mps2 > NEAR_CAPACITY * capacity;
     f
 }
 
@@ -179,6 +190,15 @@ mod tests {
         assert!((m.decel_mps2(f.i_floor_a) - want).abs() < 1e-9);
         // Not when the law already brakes harder than needed.
         assert!(!floor(&cfg, &m, &at(v, 0.4 * r, 2.0, a_plan)).active);
+        // Engaged by the capacity share but with a tenth of the capacity in
+        // hand: ramped, not applied at once; within a tenth of it: at once.
+        let cap = m.capacity_mps2(cfg.i_max_a);
+        let r_at = |share: f64| v * v / (2.0 * share * cap);
+        let weak_plan = 2.0 * cap;
+        let f = floor(&cfg, &m, &at(v, r_at(0.85), 0.0, weak_plan));
+        assert!(f.active && !f.near_capacity, "{f:?}");
+        let f = floor(&cfg, &m, &at(v, r_at(0.95), 0.0, weak_plan));
+        assert!(f.active && f.near_capacity, "{f:?}");
         // Beyond what the brake can give: i_max, and said so.
         let f = floor(&cfg, &m, &at(v, 2.0, 0.0, a_plan));
         assert!(f.active && f.beyond_capacity && f.near_capacity && f.i_floor_a == cfg.i_max_a);
