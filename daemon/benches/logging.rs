@@ -29,7 +29,6 @@ fn options(dir: &std::path::Path, compression: Compression, prefix: &str) -> Log
         metadata: Vec::new(),
         wall_minus_mono_ns: 0,
         single_file: true,
-        weights_path: None,
     }
 }
 

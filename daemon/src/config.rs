@@ -94,7 +94,8 @@ pub struct LogConfig {
     /// Records the control thread can queue for the logger; past that they
     /// are dropped and counted.
     pub queue_capacity: usize,
-    /// Log the weights when they moved this far (Euclidean) since last logged.
+    /// Log the weights, and save them (logging on or off), when they moved
+    /// this far (Euclidean) since last logged.
     pub weights_change: f64,
 }
 

@@ -22,6 +22,7 @@ use crate::bus::{CanBus, RX_IDS, Recv};
 use crate::clock::Clock;
 use crate::record::{CycleLog, Event, Record, WeightsReason};
 use crate::stats::{Histogram, Percentiles};
+use crate::weights::SaverHandle;
 
 /// The control thread's end of the logger queue: pushes never wait; when
 /// the queue is full the record is dropped and counted.
@@ -89,7 +90,7 @@ pub struct LoopOptions {
     pub period_ns: u64,
     /// Frames read per cycle at most.
     pub max_frames_per_cycle: usize,
-    /// Log the weights when they moved this far.
+    /// Log (and save) the weights when they moved this far.
     pub weights_change: f64,
     /// Stop after this many cycles (tests and benchmarks).
     pub max_cycles: Option<u64>,
@@ -179,6 +180,7 @@ pub fn run_loop<B: CanBus, C: Clock>(
     clock: &mut C,
     node: &mut ControlNode,
     sink: &mut LogSink,
+    mut weights: Option<&mut SaverHandle>,
     opts: &LoopOptions,
     shared: &LoopShared,
 ) -> LoopReport {
@@ -282,6 +284,9 @@ pub fn run_loop<B: CanBus, C: Clock>(
                 node.controller().updates(),
                 params,
             ));
+            if let Some(w) = weights.as_deref_mut() {
+                w.offer(params);
+            }
             last_weights = params;
         }
 

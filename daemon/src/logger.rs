@@ -59,9 +59,6 @@ pub struct LoggerOptions {
     pub wall_minus_mono_ns: i128,
     /// One file named `<prefix>.mcap`, never rotated (replays, conversions).
     pub single_file: bool,
-    /// Save the weights here (atomically) whenever they changed materially,
-    /// so that a crash loses at most that much learning.
-    pub weights_path: Option<PathBuf>,
 }
 
 /// What the logger did.
@@ -408,13 +405,6 @@ impl State {
                     && let Err(e) = f.flush()
                 {
                     self.failed(&e);
-                }
-                if *reason == WeightsReason::Changed
-                    && let Some(p) = &self.o.weights_path
-                    && let Err(e) =
-                        crate::weights::save(p, &controller::Network::from_params(params))
-                {
-                    tracing::error!(file = %p.display(), error = %e, "saving the weights failed");
                 }
             }
             Record::Event(t, e) => {

@@ -430,7 +430,6 @@ impl ReplayWriter {
             metadata: vec![("felbrake.config".into(), meta)],
             wall_minus_mono_ns: i128::from(wall) - i128::from(first),
             single_file: true,
-            weights_path: None,
         };
         let (logger, _text) =
             Logger::spawn(o, rx).with_context(|| format!("writing {}", path.display()))?;

@@ -18,7 +18,7 @@ use crate::control::{LogSink, LoopOptions, LoopReport, LoopShared, run_loop};
 use crate::logger::{Logger, LoggerOptions, LoggerReport, TextLog, level};
 use crate::record::{Record, WeightsReason};
 use crate::rt;
-use crate::weights::{self, Loaded};
+use crate::weights::{self, Loaded, Saver, SaverHandle};
 
 /// The bus to run on.
 #[derive(Debug)]
@@ -175,12 +175,27 @@ pub fn run<B: InProcessBus + Send + 'static>(
         .then(|| hold_dma_latency(cfg, &say))
         .flatten();
     let simulated = matches!(bus, BusChoice::InProcess(_));
-    let (control, node, fifo) = match run_control(cfg, opts, bus, node, sink, &stop, text.as_ref())
-    {
+    let (saver, weights) = match Saver::spawn(cfg.paths.weights.clone()) {
+        Ok((s, h)) => (Some(s), Some(h)),
+        Err(e) => {
+            let msg =
+                format!("cannot start the weights' saver ({e}): they are saved at the end only");
+            tracing::error!("{msg}");
+            say(level::ERROR, &msg);
+            (None, None)
+        }
+    };
+    let parts = LoopParts {
+        node,
+        sink,
+        weights,
+    };
+    let (control, node, fifo) = match run_control(cfg, opts, bus, parts, &stop, text.as_ref()) {
         Ok(r) => r,
         Err(e) => {
             say(level::ERROR, &e.to_string());
             finish_logger(logger);
+            let _ = saver.map(Saver::finish);
             return Err(e);
         }
     };
@@ -202,9 +217,10 @@ pub fn run<B: InProcessBus + Send + 'static>(
         ),
     );
     drop(text);
-    // The logger first: it also saves the weights as they change, and an
-    // older snapshot of its must not land after the final one.
     let log = logger.map(Logger::finish);
+    // The saver first: an older snapshot of its must not land after the
+    // final one.
+    let _ = saver.map(Saver::finish);
     let weights_saved = match weights::save(&cfg.paths.weights, node.controller().network()) {
         Ok(()) => true,
         Err(e) => {
@@ -314,7 +330,6 @@ fn start_log<B: InProcessBus>(
         metadata: vec![("felbrake.config".to_string(), meta)],
         wall_minus_mono_ns: i128::from(wall_ns) - i128::from(mono_ns),
         single_file: false,
-        weights_path: Some(cfg.paths.weights.clone()),
     };
     let (logger, text) = Logger::spawn(lo, rx).map_err(|source| RunError::Log {
         dir: cfg.log.dir.display().to_string(),
@@ -374,8 +389,7 @@ fn run_control<B: InProcessBus + Send + 'static>(
     cfg: &Config,
     opts: &RunOptions,
     bus: BusChoice<B>,
-    node: ControlNode,
-    sink: LogSink,
+    parts: LoopParts,
     stop: &Arc<AtomicBool>,
     text: Option<&TextLog>,
 ) -> Result<(LoopReport, ControlNode, bool), RunError> {
@@ -390,14 +404,14 @@ fn run_control<B: InProcessBus + Send + 'static>(
                 iface: cfg.can.interface.clone(),
                 source,
             })?;
-            control_thread(cfg, opts, b, MonotonicClock, node, sink, stop, text)
+            control_thread(cfg, opts, b, MonotonicClock, parts, stop, text)
         }
         BusChoice::InProcess(InProcess { bus: b, .. }) if sim_time => {
             let clock = SimClock::at(b.sim_start_ns());
-            control_thread(cfg, opts, b, clock, node, sink, stop, text)
+            control_thread(cfg, opts, b, clock, parts, stop, text)
         }
         BusChoice::InProcess(InProcess { bus: b, .. }) => {
-            control_thread(cfg, opts, b, MonotonicClock, node, sink, stop, text)
+            control_thread(cfg, opts, b, MonotonicClock, parts, stop, text)
         }
     }
 }
@@ -408,16 +422,24 @@ fn finish_logger(logger: Option<Logger>) {
     }
 }
 
+/// What the control thread takes with it.
+struct LoopParts {
+    /// The controller node.
+    node: ControlNode,
+    /// The log's side of the ring.
+    sink: LogSink,
+    /// The weights' saver's side of its ring.
+    weights: Option<SaverHandle>,
+}
+
 /// Runs the loop in its own thread under SCHED_FIFO, tells systemd when it
 /// runs, and feeds the watchdog while it makes progress.
-#[allow(clippy::too_many_arguments)]
 fn control_thread<B, C>(
     cfg: &Config,
     opts: &RunOptions,
     mut bus: B,
     mut clock: C,
-    mut node: ControlNode,
-    mut sink: LogSink,
+    parts: LoopParts,
     stop: &Arc<AtomicBool>,
     text: Option<&TextLog>,
 ) -> Result<(LoopReport, ControlNode, bool), RunError>
@@ -442,6 +464,11 @@ where
     );
     let (ready_tx, ready_rx) = std::sync::mpsc::channel::<Result<bool, String>>();
     let sh = shared.clone();
+    let LoopParts {
+        mut node,
+        mut sink,
+        mut weights,
+    } = parts;
     let handle = std::thread::Builder::new()
         .name("felbrake-ctl".into())
         .stack_size(1 << 20)
@@ -472,7 +499,15 @@ where
                 node.controller().updates(),
                 net,
             ));
-            let report = run_loop(&mut bus, &mut clock, &mut node, &mut sink, &lo, &sh);
+            let report = run_loop(
+                &mut bus,
+                &mut clock,
+                &mut node,
+                &mut sink,
+                weights.as_mut(),
+                &lo,
+                &sh,
+            );
             let t = clock.now_ns();
             let net = node.controller().network().params();
             sink.push(Record::Weights(

@@ -3,14 +3,23 @@
 //! never a crash), saved atomically (temporary file, fsync, rename, fsync of
 //! the directory), so that the file is always the old or the new one.
 //!
+//! While the loop runs, [`Saver`] keeps the file: the loop offers a
+//! snapshot when the weights have moved (`log.weights_change`) through a
+//! wait-free ring it never blocks on, and the saver's own thread saves the
+//! newest; with logging on or off.
+//!
 //! The shipped weights (`daemon/weights/shipped.json`, compiled in) are
 //! felbrake's controller after the paper's step 1, made by `felbrake
 //! experiment weights --out daemon/weights/shipped.json`; a test
 //! regenerates them and compares.
 
 use std::io::Write;
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
 
+use controller::network::N_PARAMS;
 use controller::{Network, WeightsError};
 
 /// The shipped weights' file, as compiled in.
@@ -39,6 +48,91 @@ impl Loaded {
         match self {
             Self::FromFile(n) | Self::Shipped(n) | Self::Replaced(n, _) => *n,
         }
+    }
+}
+
+/// The loop's side of the [`Saver`]: offering never blocks nor allocates.
+#[derive(Debug)]
+pub struct SaverHandle {
+    tx: rtrb::Producer<[f64; N_PARAMS]>,
+    dropped: u64,
+}
+
+impl SaverHandle {
+    /// Offers a snapshot to be saved; when the saver is behind (the ring
+    /// full) it is dropped and counted: a newer one follows.
+    pub fn offer(&mut self, params: [f64; N_PARAMS]) {
+        if self.tx.push(params).is_err() {
+            self.dropped += 1;
+        }
+    }
+
+    /// Snapshots dropped so far.
+    pub fn dropped(&self) -> u64 {
+        self.dropped
+    }
+}
+
+/// What the saver did.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct SaverReport {
+    /// Snapshots saved.
+    pub saved: u64,
+    /// Saves that failed (each reported as it happened).
+    pub failed: u64,
+}
+
+/// The weights' keeper while the loop runs: its own thread, saving the
+/// newest snapshot the loop offered, every [`SAVER_POLL`] at most.
+#[derive(Debug)]
+pub struct Saver {
+    stop: Arc<AtomicBool>,
+    handle: std::thread::JoinHandle<SaverReport>,
+}
+
+/// How often the saver looks for a snapshot.
+pub const SAVER_POLL: Duration = Duration::from_millis(200);
+
+impl Saver {
+    /// Starts the saver for `path`; the loop gets the handle.
+    pub fn spawn(path: PathBuf) -> std::io::Result<(Self, SaverHandle)> {
+        let (tx, mut rx) = rtrb::RingBuffer::<[f64; N_PARAMS]>::new(4);
+        let stop = Arc::new(AtomicBool::new(false));
+        let st = Arc::clone(&stop);
+        let handle = std::thread::Builder::new()
+            .name("felbrake-weights".into())
+            .spawn(move || {
+                let mut r = SaverReport::default();
+                loop {
+                    let ending = st.load(Ordering::Acquire);
+                    let mut newest = None;
+                    while let Ok(p) = rx.pop() {
+                        newest = Some(p);
+                    }
+                    if let Some(p) = newest {
+                        match save(&path, &Network::from_params(&p)) {
+                            Ok(()) => r.saved += 1,
+                            Err(e) => {
+                                r.failed += 1;
+                                tracing::error!(file = %path.display(), error = %e, "saving the weights failed");
+                            }
+                        }
+                    }
+                    if ending {
+                        return r;
+                    }
+                    std::thread::park_timeout(SAVER_POLL);
+                }
+            })?;
+        Ok((Self { stop, handle }, SaverHandle { tx, dropped: 0 }))
+    }
+
+    /// Saves what is still waiting and stops; after this nothing of the
+    /// saver's lands on the file, so a final save is the last word.
+    pub fn finish(self) -> SaverReport {
+        self.stop.store(true, Ordering::Release);
+        self.handle.thread().unpark();
+        self.handle.join().unwrap_or_default()
     }
 }
 
@@ -112,6 +206,34 @@ pub fn save(path: &Path, net: &Network) -> std::io::Result<()> {
         let _ = std::fs::remove_file(&tmp);
     }
     result
+}
+
+#[cfg(test)]
+mod saver_tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    #[test]
+    fn the_saver_saves_the_newest_snapshot_and_nothing_after_finish() {
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("w.json");
+        let (saver, mut h) = Saver::spawn(p.clone()).unwrap();
+        let mut a = Network::random(1).params();
+        h.offer(a);
+        a[0] += 1.0;
+        h.offer(a);
+        let r = saver.finish();
+        assert!(r.saved >= 1 && r.failed == 0, "{r:?}");
+        let on_disk = Network::from_json(&std::fs::read_to_string(&p).unwrap()).unwrap();
+        assert_eq!(on_disk.params(), a, "the newest");
+        // A full ring drops and counts, never blocks.
+        let (saver, mut h) = Saver::spawn(d.path().join("v.json")).unwrap();
+        for _ in 0..1000 {
+            h.offer(a);
+        }
+        let _ = saver.finish();
+        assert!(h.dropped() > 0);
+    }
 }
 
 #[cfg(test)]

@@ -12,6 +12,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use controller::{ControlNode, Controller};
 use felbrake::clock::SimClock;
 use felbrake::control::{LogSink, LoopOptions, LoopShared, run_loop};
+use felbrake::weights::Saver;
 use vplant::Scenario;
 use vplant::SimBus;
 
@@ -77,12 +78,24 @@ fn allocations(cycles: u64) -> u64 {
         max_cycles: Some(cycles),
     };
     let shared = LoopShared::default();
+    // The weights' saver on its own thread, offered snapshots as they move.
+    let dir = tempfile::tempdir().unwrap();
+    let (saver, mut weights) = Saver::spawn(dir.path().join("w.json")).unwrap();
     ALLOCS.store(0, Ordering::SeqCst);
     COUNTING.with(|c| c.set(true));
-    let report = run_loop(&mut bus, &mut clock, &mut node, &mut sink, &opts, &shared);
+    let report = run_loop(
+        &mut bus,
+        &mut clock,
+        &mut node,
+        &mut sink,
+        Some(&mut weights),
+        &opts,
+        &shared,
+    );
     COUNTING.with(|c| c.set(false));
     let n = ALLOCS.load(Ordering::SeqCst);
     drop(sink);
+    let _ = saver.finish();
     assert!(drain.join().unwrap() > cycles);
     assert_eq!(report.cycles, cycles);
     n

@@ -217,3 +217,27 @@ fn a_kill_before_the_first_flush_leaves_a_felbrake_log_with_its_starting_weights
         weights.len()
     );
 }
+
+/// The weights have their own keeper, not the logger: with logging off, a
+/// run killed mid-braking has saved what it learned so far.
+#[test]
+fn with_logging_off_a_killed_run_has_saved_its_weights_as_they_moved() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = format!(
+        "[controller]\neta = 0.05\nhold_enabled = false\n[loop]\nperiod_ms = 10.0\nallow_non_realtime = true\n\
+         [log]\nenabled = false\nweights_change = 0.0005\n[paths]\nweights = {:?}\n",
+        dir.path().join("weights.json")
+    );
+    let cfg = dir.path().join("felbrake.toml");
+    std::fs::write(&cfg, text).unwrap();
+    let mut child = realtime_step2(&cfg, "off").spawn().unwrap();
+    // Learning, and so saving, begins with the pattern's ramp, about 1 s in.
+    std::thread::sleep(Duration::from_millis(3000));
+    child.kill().unwrap(); // SIGKILL: no final save
+    let _ = child.wait_with_output().unwrap();
+    let saved = std::fs::read_to_string(dir.path().join("weights.json"))
+        .expect("the saver wrote the weights while the loop ran");
+    let saved = controller::Network::from_json(&saved).unwrap();
+    let shipped = felbrake::weights::shipped(0);
+    assert_ne!(saved.params(), shipped.params(), "what was learned");
+}
