@@ -4,6 +4,9 @@
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
+use nix::sys::time::TimeSpec;
+use nix::time::{ClockId, ClockNanosleepFlags, clock_gettime, clock_nanosleep};
+
 /// Where the control loop gets its time and its sleep.
 pub trait Clock {
     /// Monotonic time, ns.
@@ -15,17 +18,13 @@ pub trait Clock {
     fn sleep_until(&mut self, deadline_ns: u64);
 }
 
-fn gettime(clock: libc::clockid_t) -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid timespec to write to.
-    let rc = unsafe { libc::clock_gettime(clock, &mut ts) };
-    if rc != 0 {
-        return 0;
+fn gettime(clock: ClockId) -> u64 {
+    match clock_gettime(clock) {
+        Ok(ts) => (ts.tv_sec() as u64)
+            .saturating_mul(1_000_000_000)
+            .saturating_add(ts.tv_nsec() as u64),
+        Err(_) => 0,
     }
-    (ts.tv_sec as u64).saturating_mul(1_000_000_000) + ts.tv_nsec as u64
 }
 
 /// CLOCK_MONOTONIC, sleeping on absolute deadlines (TIMER_ABSTIME), so that
@@ -35,32 +34,22 @@ pub struct MonotonicClock;
 
 impl Clock for MonotonicClock {
     fn now_ns(&self) -> u64 {
-        gettime(libc::CLOCK_MONOTONIC)
+        gettime(ClockId::CLOCK_MONOTONIC)
     }
     fn wall_ns(&self) -> u64 {
-        gettime(libc::CLOCK_REALTIME)
+        gettime(ClockId::CLOCK_REALTIME)
     }
     fn sleep_until(&mut self, deadline_ns: u64) {
-        let ts = libc::timespec {
-            tv_sec: (deadline_ns / 1_000_000_000) as libc::time_t,
-            tv_nsec: (deadline_ns % 1_000_000_000) as libc::c_long,
-        };
-        loop {
-            // SAFETY: `ts` is a valid timespec; a null remainder is allowed
-            // with TIMER_ABSTIME.
-            let rc = unsafe {
-                libc::clock_nanosleep(
-                    libc::CLOCK_MONOTONIC,
-                    libc::TIMER_ABSTIME,
-                    &ts,
-                    std::ptr::null_mut(),
-                )
-            };
-            // Interrupted by a signal: sleep again towards the same deadline.
-            if rc != libc::EINTR {
-                break;
-            }
-        }
+        let ts = TimeSpec::new(
+            (deadline_ns / 1_000_000_000) as libc::time_t,
+            (deadline_ns % 1_000_000_000) as libc::c_long,
+        );
+        // Interrupted by a signal: sleep again towards the same deadline.
+        while let Err(nix::errno::Errno::EINTR) = clock_nanosleep(
+            ClockId::CLOCK_MONOTONIC,
+            ClockNanosleepFlags::TIMER_ABSTIME,
+            &ts,
+        ) {}
     }
 }
 

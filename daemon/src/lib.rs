@@ -14,6 +14,7 @@
 //! - [`replay`]: replaying logs through the same path, exactly or what-if;
 //! - [`run`]: all of it together, as `felbrake run` does it.
 #![deny(missing_docs)]
+#![forbid(unsafe_code)]
 
 pub mod bus;
 pub mod candump;

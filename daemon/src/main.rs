@@ -2,6 +2,7 @@
 //! configuration check, and the log tools an engineer needs on the car
 //! (replay, convert). The lab (simulation, experiments, plots, the
 //! pattern table) is `felbrake-lab`.
+#![forbid(unsafe_code)]
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};

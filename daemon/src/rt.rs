@@ -44,13 +44,9 @@ pub enum RtError {
 
 /// Locks all current and future memory of the process.
 pub fn lock_memory() -> Result<(), RtError> {
-    // SAFETY: mlockall has no memory-safety preconditions.
-    let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
-    if rc == 0 {
-        Ok(())
-    } else {
-        Err(RtError::LockMemory(std::io::Error::last_os_error()))
-    }
+    use nix::sys::mman::{MlockAllFlags, mlockall};
+    mlockall(MlockAllFlags::MCL_CURRENT | MlockAllFlags::MCL_FUTURE)
+        .map_err(|e| RtError::LockMemory(e.into()))
 }
 
 /// Puts the calling thread under SCHED_FIFO at `priority`.
@@ -78,42 +74,22 @@ pub fn set_fifo(priority: u8) -> Result<(), RtError> {
 /// Whether this process may run on `cpu` (its affinity mask, which also
 /// leaves out CPUs the machine does not have); `None` if it cannot be read.
 pub fn cpu_allowed(cpu: usize) -> Option<bool> {
-    if cpu >= libc::CPU_SETSIZE as usize {
-        return Some(false);
-    }
-    // SAFETY: a zeroed cpu_set_t is a valid empty set that
-    // sched_getaffinity fills within its size; CPU_ISSET reads within it
-    // for cpu < CPU_SETSIZE, checked above.
-    unsafe {
-        let mut set: libc::cpu_set_t = std::mem::zeroed();
-        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
-            return None;
-        }
-        Some(libc::CPU_ISSET(cpu, &set))
-    }
+    use nix::sched::sched_getaffinity;
+    let set = sched_getaffinity(nix::unistd::Pid::from_raw(0)).ok()?;
+    // Beyond the set's size: a CPU no process can be given.
+    Some(set.is_set(cpu).unwrap_or(false))
 }
 
 /// Pins the calling thread to one CPU.
 pub fn pin_to_cpu(cpu: usize) -> Result<(), RtError> {
-    // SAFETY: a zeroed cpu_set_t is a valid empty set; CPU_SET writes
-    // within it for cpu < CPU_SETSIZE, checked first.
-    unsafe {
-        if cpu >= libc::CPU_SETSIZE as usize {
-            return Err(RtError::Affinity {
-                cpu,
-                source: std::io::Error::from_raw_os_error(libc::EINVAL),
-            });
-        }
-        let mut set: libc::cpu_set_t = std::mem::zeroed();
-        libc::CPU_SET(cpu, &mut set);
-        if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
-            return Err(RtError::Affinity {
-                cpu,
-                source: std::io::Error::last_os_error(),
-            });
-        }
-    }
-    Ok(())
+    use nix::sched::{CpuSet, sched_setaffinity};
+    let affinity = |e: nix::errno::Errno| RtError::Affinity {
+        cpu,
+        source: e.into(),
+    };
+    let mut set = CpuSet::new();
+    set.set(cpu).map_err(affinity)?;
+    sched_setaffinity(nix::unistd::Pid::from_raw(0), &set).map_err(affinity)
 }
 
 /// A request that the CPUs stay out of deep idle states, held while the
@@ -145,15 +121,15 @@ pub fn prefault_stack(bytes: usize) {
     const CHUNK: usize = 16 * 1024;
     fn touch(left: usize) {
         let mut buf = [0u8; CHUNK];
-        // Volatile so that the compiler keeps the writes.
+        // One write per page; black_box keeps the writes, as it may read
+        // them.
         for i in (0..CHUNK).step_by(4096) {
-            // SAFETY: i < CHUNK, inside `buf`.
-            unsafe { std::ptr::write_volatile(buf.as_mut_ptr().add(i), 1) };
+            buf[i] = 1;
         }
         if left > CHUNK {
             touch(left - CHUNK);
         }
-        std::hint::black_box(&buf);
+        std::hint::black_box(&mut buf);
     }
     touch(bytes);
 }

@@ -105,14 +105,8 @@ pub struct RunReport {
 
 /// Peak resident memory of this process so far, KiB.
 pub fn peak_rss_kib() -> u64 {
-    // SAFETY: getrusage fills the struct it is given, nothing else.
-    let mut u: libc::rusage = unsafe { std::mem::zeroed() };
-    // SAFETY: as above; RUSAGE_SELF is always valid.
-    if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut u) } == 0 {
-        u.ru_maxrss.max(0) as u64
-    } else {
-        0
-    }
+    use nix::sys::resource::{UsageWho, getrusage};
+    getrusage(UsageWho::RUSAGE_SELF).map_or(0, |u| u.max_rss().max(0) as u64)
 }
 
 fn utc_stamp(wall_ns: u64) -> String {

@@ -2,6 +2,7 @@
 //! simulation, the paper's experiments and the sweep, the plots, the
 //! pattern table. The program for the car is `felbrake`, which links none
 //! of this.
+#![forbid(unsafe_code)]
 
 use std::io::Write;
 
