@@ -98,8 +98,10 @@ pub struct Inputs {
     pub rx_rejected: bool,
 }
 
-/// Conditions of one cycle's output, for the log.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+/// Conditions of one cycle's output, for the log (logged as they are, the
+/// one definition of the flags: `flags` of `/control/cycle`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "schema", derive(schemars::JsonSchema))]
 pub struct Flags {
     /// The command was clamped to [0, i_max].
     pub saturated: bool,

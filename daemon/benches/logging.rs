@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 use felbrake::config::{Compression, Config};
 use felbrake::control::LogSink;
 use felbrake::logger::{Logger, LoggerOptions};
-use felbrake::record::{CycleLog, Record};
+use felbrake::record::{CycleLog, CycleTiming, Record};
 use felbrake::run::{BusChoice, RunOptions, run};
 use felbrake::stats::Histogram;
 use vplant::Scenario;
@@ -51,18 +51,21 @@ fn sample_records() -> Vec<Record> {
     out.push(Record::Tx(o.cmd, true));
     out.push(Record::Tx(o.status, true));
     out.push(Record::Cycle(CycleLog {
-        index: 0,
-        t_mono_ns: 100_000_000,
-        t_wall_ns: 0,
-        dt_s: 0.1,
+        timing: CycleTiming {
+            index: 0,
+            t_mono_ns: 100_000_000,
+            t_wall_ns: 0,
+            dt_s: 0.1,
+            io_fault: None,
+            wake_latency_ns: 0,
+            compute_ns: 0,
+            overrun: false,
+            missed_deadlines: 0,
+            log_dropped: 0,
+        },
         out: o,
         learning_enabled: true,
-        wake_latency_ns: 0,
-        compute_ns: 0,
-        overrun: false,
-        missed_deadlines: 0,
         rx_frames: frames.len() as u32,
-        log_dropped: 0,
     }));
     out
 }

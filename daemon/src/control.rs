@@ -20,7 +20,7 @@ use controller::{ControlNode, RxCounters, Verdict};
 
 use crate::bus::{CanBus, RX_IDS, Recv};
 use crate::clock::Clock;
-use crate::record::{CycleLog, Event, Record, WeightsReason};
+use crate::record::{CycleLog, CycleTiming, Event, Record, WeightsReason};
 use crate::stats::{Histogram, Percentiles};
 use crate::weights::SaverHandle;
 
@@ -312,18 +312,21 @@ pub fn run_loop<B: CanBus, C: Clock>(
             missed_total += u64::from(missed);
         }
         sink.push(Record::Cycle(CycleLog {
-            index,
-            t_mono_ns: wake,
-            t_wall_ns: wall,
-            dt_s,
+            timing: CycleTiming {
+                index,
+                t_mono_ns: wake,
+                t_wall_ns: wall,
+                dt_s,
+                io_fault,
+                wake_latency_ns: late,
+                compute_ns,
+                overrun,
+                missed_deadlines: missed,
+                log_dropped: sink.dropped(),
+            },
             out,
             learning_enabled: node.controller().config().learning,
-            wake_latency_ns: late,
-            compute_ns,
-            overrun,
-            missed_deadlines: missed,
             rx_frames: n_rx,
-            log_dropped: sink.dropped(),
         }));
         index += 1;
         last_wake = Some(wake);

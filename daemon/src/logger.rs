@@ -371,7 +371,9 @@ impl State {
 
     fn record(&mut self, r: &Record) {
         match r {
-            Record::Cycle(c) => self.write(|c| c.cycle, c.t_mono_ns, &CycleJson::from_log(c)),
+            Record::Cycle(c) => {
+                self.write(|c| c.cycle, c.timing.t_mono_ns, &CycleJson::from_log(c))
+            }
             Record::Rx(f, v) => {
                 let j = FrameJson {
                     t_mono_ns: f.t_ns,

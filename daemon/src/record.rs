@@ -25,9 +25,12 @@ pub mod topic {
     pub const LOG: &str = "/log";
 }
 
-/// One control cycle, as the control thread records it.
-#[derive(Debug, Clone, Copy)]
-pub struct CycleLog {
+/// When a cycle ran and how the loop around the controller ran it: what a
+/// replay takes from the log rather than recomputing. Defined once: the
+/// loop fills it, the log carries it (in [`CycleJson`]), the replay reads it
+/// back ([`CycleTiming::of`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CycleTiming {
     /// Cycle number, from 0.
     pub index: u64,
     /// CLOCK_MONOTONIC at the cycle's wake-up, ns.
@@ -36,10 +39,8 @@ pub struct CycleLog {
     pub t_wall_ns: u64,
     /// Time since the previous cycle, s, as given to the controller.
     pub dt_s: f64,
-    /// The controller node's result.
-    pub out: CycleOutput,
-    /// Learning switched on.
-    pub learning_enabled: bool,
+    /// A fault of the bus itself, as given to the controller.
+    pub io_fault: Option<FaultCode>,
     /// Actual wake-up minus deadline, ns.
     pub wake_latency_ns: i64,
     /// From wake-up to the frames sent, ns.
@@ -48,10 +49,40 @@ pub struct CycleLog {
     pub overrun: bool,
     /// Deadlines skipped because the loop was late by more than a period.
     pub missed_deadlines: u32,
-    /// Frames read this cycle.
-    pub rx_frames: u32,
     /// Records dropped so far because the logger fell behind.
     pub log_dropped: u64,
+}
+
+impl CycleTiming {
+    /// The timing of a logged cycle.
+    pub fn of(c: &CycleJson) -> Self {
+        Self {
+            index: c.cycle,
+            t_mono_ns: c.t_mono_ns,
+            t_wall_ns: c.t_wall_ns,
+            dt_s: c.dt_s,
+            io_fault: c.io_fault,
+            wake_latency_ns: c.wake_latency_ns,
+            compute_ns: c.compute_ns,
+            overrun: c.overrun,
+            missed_deadlines: c.missed_deadlines,
+            log_dropped: c.log_dropped,
+        }
+    }
+}
+
+/// One control cycle as the loop hands it to the logger: its timing, the
+/// controller node's result, and what the log needs besides.
+#[derive(Debug, Clone, Copy)]
+pub struct CycleLog {
+    /// When and how the cycle ran.
+    pub timing: CycleTiming,
+    /// The controller node's result.
+    pub out: CycleOutput,
+    /// Learning switched on.
+    pub learning_enabled: bool,
+    /// Frames read this cycle.
+    pub rx_frames: u32,
 }
 
 /// Why the weights were logged.
@@ -137,33 +168,6 @@ pub fn verdict_name(v: Verdict) -> &'static str {
         Verdict::Rejected(RxKind::OutOfRange) => "out_of_range",
         Verdict::Rejected(RxKind::Implausible) => "implausible",
     }
-}
-
-/// Flags of the controller's output, as logged.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
-pub struct FlagsJson {
-    /// The command was clamped to [0, i_max].
-    pub saturated: bool,
-    /// The command was slew-rate limited.
-    pub slew_limited: bool,
-    /// The network output was not finite: feedback only.
-    pub nan_fallback: bool,
-    /// A_max was raised to make the stop feasible.
-    pub a_max_raised: bool,
-    /// A learning update was refused (not finite).
-    pub update_refused: bool,
-    /// An input was present but unusable.
-    pub input_rejected: bool,
-    /// The safety floor raised the command.
-    pub floor_active: bool,
-    /// Even full braking gives less than the stop needs, by the brake model.
-    pub beyond_capacity: bool,
-    /// The gap is dead-reckoned (radar stale or implausible) while braking.
-    pub radar_odometry: bool,
-    /// A radar reading was rejected as implausible.
-    pub radar_rejected: bool,
-    /// The terminal phase kept the command from falling.
-    pub terminal_hold: bool,
 }
 
 /// The gap feedback's terms of a cycle, as logged.
@@ -328,7 +332,7 @@ pub struct CycleJson {
     /// A learning update was applied this cycle.
     pub learning_applied: bool,
     /// Conditions of the output.
-    pub flags: FlagsJson,
+    pub flags: controller::Flags,
     /// The gap feedback's terms.
     pub gap: GapJson,
     /// Actual wake-up minus deadline, ns.
@@ -355,11 +359,12 @@ impl CycleJson {
         let i = &c.out.inputs;
         let o = &c.out.outputs;
         let f = &c.out.fresh;
+        let t = &c.timing;
         Self {
-            cycle: c.index,
-            t_mono_ns: c.t_mono_ns,
-            t_wall_ns: c.t_wall_ns,
-            dt_s: c.dt_s,
+            cycle: t.index,
+            t_mono_ns: t.t_mono_ns,
+            t_wall_ns: t.t_wall_ns,
+            dt_s: t.dt_s,
             wheel_speeds_mps: i.wheel_speeds_mps,
             v_actual_mps: o.v_meas_mps.is_finite().then_some(o.v_meas_mps),
             lead_valid: i.lead.map(|l| l.valid),
@@ -394,26 +399,14 @@ impl CycleJson {
             fault: o.fault,
             learning_enabled: c.learning_enabled,
             learning_applied: o.learning,
-            flags: FlagsJson {
-                saturated: o.flags.saturated,
-                slew_limited: o.flags.slew_limited,
-                nan_fallback: o.flags.nan_fallback,
-                a_max_raised: o.flags.a_max_raised,
-                update_refused: o.flags.update_refused,
-                input_rejected: o.flags.input_rejected,
-                floor_active: o.flags.floor_active,
-                beyond_capacity: o.flags.beyond_capacity,
-                radar_odometry: o.flags.radar_odometry,
-                radar_rejected: o.flags.radar_rejected,
-                terminal_hold: o.flags.terminal_hold,
-            },
+            flags: o.flags,
             gap: GapJson::of(&o.gap),
-            wake_latency_ns: c.wake_latency_ns,
-            compute_ns: c.compute_ns,
-            overrun: c.overrun,
-            missed_deadlines: c.missed_deadlines,
+            wake_latency_ns: t.wake_latency_ns,
+            compute_ns: t.compute_ns,
+            overrun: t.overrun,
+            missed_deadlines: t.missed_deadlines,
             rx_frames: c.rx_frames,
-            log_dropped: c.log_dropped,
+            log_dropped: t.log_dropped,
         }
     }
 

@@ -41,48 +41,7 @@ pub enum ReplayError {
     },
 }
 
-/// When a cycle ran and what the loop around the controller saw: what the
-/// replay takes from the log rather than recomputing.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct CycleTiming {
-    /// Cycle number.
-    pub index: u64,
-    /// CLOCK_MONOTONIC at wake-up, ns.
-    pub t_mono_ns: u64,
-    /// Wall-clock time at wake-up, ns.
-    pub t_wall_ns: u64,
-    /// Time given to the controller, s.
-    pub dt_s: f64,
-    /// A fault of the bus itself.
-    pub io_fault: Option<can_defs::FaultCode>,
-    /// Wake-up latency, ns.
-    pub wake_latency_ns: i64,
-    /// Compute time, ns.
-    pub compute_ns: u64,
-    /// Overran.
-    pub overrun: bool,
-    /// Deadlines skipped.
-    pub missed_deadlines: u32,
-    /// Records dropped so far.
-    pub log_dropped: u64,
-}
-
-impl CycleTiming {
-    fn of(c: &CycleJson) -> Self {
-        Self {
-            index: c.cycle,
-            t_mono_ns: c.t_mono_ns,
-            t_wall_ns: c.t_wall_ns,
-            dt_s: c.dt_s,
-            io_fault: c.io_fault,
-            wake_latency_ns: c.wake_latency_ns,
-            compute_ns: c.compute_ns,
-            overrun: c.overrun,
-            missed_deadlines: c.missed_deadlines,
-            log_dropped: c.log_dropped,
-        }
-    }
-}
+pub use crate::record::CycleTiming;
 
 /// One control cycle of a recording with the frames it read and sent.
 #[derive(Debug, Clone)]
@@ -722,18 +681,10 @@ impl Replayer {
         let verdicts: Vec<_> = lc.rx.iter().map(|f| node.on_frame(f)).collect();
         let out = node.cycle(c.t_mono_ns, c.dt_s, c.io_fault);
         let log = CycleLog {
-            index: c.index,
-            t_mono_ns: c.t_mono_ns,
-            t_wall_ns: c.t_wall_ns,
-            dt_s: c.dt_s,
+            timing: *c,
             out,
             learning_enabled: node.controller().config().learning,
-            wake_latency_ns: c.wake_latency_ns,
-            compute_ns: c.compute_ns,
-            overrun: c.overrun,
-            missed_deadlines: c.missed_deadlines,
             rx_frames: lc.rx.len() as u32,
-            log_dropped: c.log_dropped,
         };
         let json = CycleJson::from_log(&log);
         if self.first.is_none() {

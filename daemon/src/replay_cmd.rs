@@ -450,7 +450,7 @@ impl ReplayWriter {
     }
 
     fn push(&mut self, c: &ReplayedCycle<'_>) {
-        let t = c.log.t_mono_ns;
+        let t = c.log.timing.t_mono_ns;
         for (f, v) in c.logged.rx.iter().zip(&c.verdicts) {
             self.sink.push(Record::Rx(*f, *v));
         }

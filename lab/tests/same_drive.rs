@@ -12,7 +12,7 @@ use can_defs::Frame;
 use controller::{Controller, CycleOutput};
 use felbrake::config::Config;
 use felbrake::logread::LogFile;
-use felbrake::record::{CycleJson, CycleLog, FrameJson, topic};
+use felbrake::record::{CycleJson, CycleLog, CycleTiming, FrameJson, topic};
 use felbrake::run::{BusChoice, RunOptions, run};
 use vplant::{CycleRecord, Lockstep, Observer, Scenario, SimBus};
 
@@ -76,18 +76,10 @@ fn the_lockstep_simulation_and_the_daemons_loop_drive_the_same_stop_byte_for_byt
         // the record must be the logged one, byte for byte.
         let j: CycleJson = serde_json::from_slice(raw).unwrap();
         let ours = CycleJson::from_log(&CycleLog {
-            index: j.cycle,
-            t_mono_ns: j.t_mono_ns,
-            t_wall_ns: j.t_wall_ns,
-            dt_s: j.dt_s,
+            timing: CycleTiming::of(&j),
             out: *out,
             learning_enabled: j.learning_enabled,
-            wake_latency_ns: j.wake_latency_ns,
-            compute_ns: j.compute_ns,
-            overrun: j.overrun,
-            missed_deadlines: j.missed_deadlines,
             rx_frames: j.rx_frames,
-            log_dropped: j.log_dropped,
         });
         assert_eq!(
             String::from_utf8(serde_json::to_vec(&ours).unwrap()).unwrap(),
