@@ -51,18 +51,7 @@ fn sample_records() -> Vec<Record> {
     out.push(Record::Tx(o.cmd, true));
     out.push(Record::Tx(o.status, true));
     out.push(Record::Cycle(CycleLog {
-        timing: CycleTiming {
-            index: 0,
-            t_mono_ns: 100_000_000,
-            t_wall_ns: 0,
-            dt_s: 0.1,
-            io_fault: None,
-            wake_latency_ns: 0,
-            compute_ns: 0,
-            overrun: false,
-            missed_deadlines: 0,
-            log_dropped: 0,
-        },
+        timing: CycleTiming::ideal(0, 100_000_000, 0.1),
         out: o,
         learning_enabled: true,
         rx_frames: frames.len() as u32,

@@ -54,6 +54,23 @@ pub struct CycleTiming {
 }
 
 impl CycleTiming {
+    /// Cycle `index` at `t_ns` (both clocks), `dt_s` after the last, on
+    /// time, on a sound bus, nothing dropped: a bus log's cycles, a bench's.
+    pub fn ideal(index: u64, t_ns: u64, dt_s: f64) -> Self {
+        Self {
+            index,
+            t_mono_ns: t_ns,
+            t_wall_ns: t_ns,
+            dt_s,
+            io_fault: None,
+            wake_latency_ns: 0,
+            compute_ns: 0,
+            overrun: false,
+            missed_deadlines: 0,
+            log_dropped: 0,
+        }
+    }
+
     /// The timing of a logged cycle.
     pub fn of(c: &CycleJson) -> Self {
         Self {

@@ -255,18 +255,7 @@ impl BusGrouper {
             rx: std::mem::take(&mut self.open),
             rx_status: Vec::new(),
             cmd: None,
-            timing: CycleTiming {
-                index: self.index,
-                t_mono_ns: t,
-                t_wall_ns: t,
-                dt_s: self.period_ns as f64 * 1e-9,
-                io_fault: None,
-                wake_latency_ns: 0,
-                compute_ns: 0,
-                overrun: false,
-                missed_deadlines: 0,
-                log_dropped: 0,
-            },
+            timing: CycleTiming::ideal(self.index, t, self.period_ns as f64 * 1e-9),
             logged: None,
         };
         self.index += 1;

@@ -9,6 +9,7 @@
 //! - [`scenario`]: TOML scenario files, and the paper's conditions built in;
 //! - [`ecu`]: the car's side of the bus (sends the sensors at their periods,
 //!   applies BRAKE_CMD like a real brake unit), pure and clocked by the caller;
+//! - [`carwire`]: the car and the wire both ways, stepped by one routine;
 //! - [`lockstep`]: the controller node and the car in one process, frames
 //!   passing as bytes, deterministic;
 //! - [`simbus`]: the car as a bus for a control loop on its own clock (the
@@ -20,6 +21,7 @@
 #![forbid(unsafe_code)]
 
 pub mod actuator;
+pub mod carwire;
 pub mod ecu;
 pub mod lockstep;
 pub mod metrics;
@@ -30,6 +32,7 @@ pub mod simbus;
 pub mod vehicle;
 pub mod wire;
 
+pub use carwire::CarOnWire;
 pub use ecu::{Truth, VehicleEcu};
 pub use lockstep::{
     CycleRecord, EndReason, Lockstep, NoObserver, Observer, Summary, TruthRecorder,

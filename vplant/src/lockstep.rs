@@ -11,11 +11,11 @@ use can_defs::{CtrlState, Frame};
 use controller::{ControlNode, Controller, CycleOutput, RxCounters};
 use serde::Serialize;
 
-use crate::ecu::{BrakeUnitStats, Truth, VehicleEcu};
+use crate::CarOnWire;
+use crate::ecu::{BrakeUnitStats, Truth};
 use crate::metrics::MotionMetrics;
-use crate::rng::Rng;
 use crate::scenario::Scenario;
-use crate::wire::{WIRE_NS, Wire, WireFaults, WireStats};
+use crate::wire::WireStats;
 
 /// One control cycle as the observer sees it.
 #[derive(Debug, Clone, Copy)]
@@ -135,17 +135,13 @@ struct Metrics {
 #[derive(Debug)]
 pub struct Lockstep {
     sc: Scenario,
-    ecu: VehicleEcu,
+    car: CarOnWire,
     node: ControlNode,
-    to_ctrl: Wire,
-    to_plant: Wire,
-    wire_faults: WireFaults,
     period_ns: u64,
     next_cycle_ns: u64,
     last_cycle_ns: u64,
     cycles: u64,
     rx: Vec<Frame>,
-    to_ecu: Vec<Frame>,
     m: Metrics,
     motion: MotionMetrics,
     updates_at_start: u64,
@@ -180,17 +176,13 @@ impl Lockstep {
         ctrl.reset();
         let updates_at_start = ctrl.updates();
         Self {
-            ecu: VehicleEcu::new(sc),
+            car: CarOnWire::new(sc),
             node: ControlNode::new(ctrl, sc.node),
-            to_ctrl: Wire::with_capacity(64),
-            to_plant: Wire::with_capacity(8),
-            wire_faults: WireFaults::new(&sc.faults, Rng::new(sc.seed, 2)),
             period_ns: period_ns.max(1_000_000),
             next_cycle_ns: first_cycle_ns,
             last_cycle_ns: 0,
             cycles: 0,
             rx: Vec::with_capacity(64),
-            to_ecu: Vec::with_capacity(8),
             m: Metrics::default(),
             motion: MotionMetrics::new(u64::from(sc.ecu.step_us) * 1000),
             updates_at_start,
@@ -215,7 +207,7 @@ impl Lockstep {
             if let Some(reason) = self.step(obs) {
                 break reason;
             }
-            if self.ecu.t_ns() >= max_ns {
+            if self.car.t_ns() >= max_ns {
                 break EndReason::TimeLimit;
             }
         };
@@ -225,15 +217,9 @@ impl Lockstep {
     /// One plant step, and a control cycle when one falls due. Returns why
     /// the run ends, if it does.
     pub fn step(&mut self, obs: &mut impl Observer) -> Option<EndReason> {
-        let (faults, to_ctrl) = (&mut self.wire_faults, &mut self.to_ctrl);
-        self.ecu.step(|f| {
-            let t_s = f.t_ns as f64 * 1e-9;
-            if let Some((f, delay)) = faults.apply(t_s, f) {
-                to_ctrl.send(f, f.t_ns + WIRE_NS + delay);
-            }
-        });
-        let now = self.ecu.t_ns();
-        let truth = self.ecu.truth();
+        self.car.step();
+        let now = self.car.t_ns();
+        let truth = self.car.truth();
         obs.on_step(&truth);
         self.motion
             .observe(&truth, self.m.braking_started_s.is_some());
@@ -241,16 +227,14 @@ impl Lockstep {
         let mut end = None;
         if now >= self.next_cycle_ns {
             self.rx.clear();
-            self.to_ctrl.deliver(now, &mut self.rx);
+            self.car.deliver_to_ctrl(now, &mut self.rx);
             for f in &self.rx {
                 self.node.on_frame(f);
             }
             let dt_s = (now - self.last_cycle_ns) as f64 * 1e-9;
             let out = self.node.cycle(now, dt_s, None);
             for f in [out.cmd, out.status] {
-                if let Some((f, delay)) = self.wire_faults.apply(now as f64 * 1e-9, f) {
-                    self.to_plant.send(f, now + WIRE_NS + delay);
-                }
+                self.car.send_to_car(f, now);
             }
             obs.on_cycle(&CycleRecord {
                 index: self.cycles,
@@ -265,11 +249,8 @@ impl Lockstep {
             self.last_cycle_ns = now;
             self.next_cycle_ns += self.period_ns;
         }
-        self.to_ecu.clear();
-        self.to_plant.deliver(now, &mut self.to_ecu);
-        for f in &self.to_ecu {
-            self.ecu.on_frame(f);
-        }
+        // What reaches the car by now is applied at the start of its next
+        // step ([`CarOnWire::step`]).
         if self.m.braking_started_s.is_some()
             && self.motion.at_rest_for(truth.t_s, self.sc.end.after_stop_s)
         {
@@ -301,7 +282,7 @@ impl Lockstep {
     }
 
     fn summary(&self, end: EndReason) -> Summary {
-        let truth = self.ecu.truth();
+        let truth = self.car.truth();
         let m = &self.m;
         let target = self.node.controller().config().stop_gap_m;
         let stopped = end == EndReason::Stopped;
@@ -336,9 +317,9 @@ impl Lockstep {
             },
             final_state: self.node.controller().state(),
             learning_updates: self.node.controller().updates() - self.updates_at_start,
-            brake_unit: self.ecu.brake_unit_stats(),
+            brake_unit: self.car.ecu().brake_unit_stats(),
             controller_rx: self.node.counters(),
-            wire: self.wire_faults.stats(),
+            wire: self.car.wire_stats(),
         }
     }
 }

@@ -10,24 +10,19 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use can_defs::bus::{CanBus, InProcessBus, Recv};
 use can_defs::{BrakeCmd, BrakeCtrlStatus, FaultCode, Frame, Message};
 
-use crate::rng::Rng;
-use crate::wire::{WIRE_NS, Wire, WireFaults};
-use crate::{Scenario, Truth, VehicleEcu};
+use crate::{CarOnWire, Scenario, Truth};
 
 /// The in-process bus: the scenario's virtual vehicle, stepped up to the
 /// loop's clock whenever the loop reads, with the scenario's wire faults.
 /// The vehicle's time 0 is the loop's time at the first read.
 #[derive(Debug)]
 pub struct SimBus {
-    ecu: VehicleEcu,
+    car: CarOnWire,
     /// The loop's time of the car's time 0, set at the first read.
     origin: Option<u64>,
     /// The car's time at the loop's first read.
     first_cycle_ns: u64,
     last_now: u64,
-    to_ctrl: Wire,
-    to_plant: Wire,
-    faults: WireFaults,
     inbox: VecDeque<Frame>,
     scratch: Vec<Frame>,
     truth: Arc<TruthCell>,
@@ -73,13 +68,10 @@ impl SimBus {
     /// the car with it instead.
     pub fn new(sc: &Scenario, first_cycle_ns: u64) -> Self {
         Self {
-            ecu: VehicleEcu::new(sc),
+            car: CarOnWire::new(sc),
             origin: None,
             first_cycle_ns,
             last_now: 0,
-            to_ctrl: Wire::with_capacity(256),
-            to_plant: Wire::with_capacity(16),
-            faults: WireFaults::new(&sc.faults, Rng::new(sc.seed, 2)),
             inbox: VecDeque::with_capacity(256),
             scratch: Vec::with_capacity(256),
             truth: Arc::new(TruthCell::default()),
@@ -99,22 +91,12 @@ impl SimBus {
         let origin = *self.origin.get_or_insert(now_ns.saturating_sub(head));
         self.last_now = now_ns;
         let target = now_ns.saturating_sub(origin);
-        while self.ecu.t_ns() + self.ecu.step_ns() <= target {
-            self.scratch.clear();
-            self.to_plant.deliver(self.ecu.t_ns(), &mut self.scratch);
-            for f in &self.scratch {
-                self.ecu.on_frame(f);
-            }
-            let (faults, wire) = (&mut self.faults, &mut self.to_ctrl);
-            self.ecu.step(|f| {
-                if let Some((f, delay)) = faults.apply(f.t_ns as f64 * 1e-9, f) {
-                    wire.send(f, f.t_ns + WIRE_NS + delay);
-                }
-            });
+        while self.car.t_ns() + self.car.step_ns() <= target {
+            self.car.step();
         }
-        self.truth.store(&self.ecu.truth(), self.ecu.t_ns());
+        self.truth.store(&self.car.truth(), self.car.t_ns());
         self.scratch.clear();
-        self.to_ctrl.deliver(target, &mut self.scratch);
+        self.car.deliver_to_ctrl(target, &mut self.scratch);
         self.inbox.extend(self.scratch.drain(..).map(|mut f| {
             f.t_ns += origin;
             f
@@ -135,9 +117,7 @@ impl CanBus for SimBus {
             let t = self
                 .last_now
                 .saturating_sub(self.origin.unwrap_or(self.last_now));
-            if let Some((f, delay)) = self.faults.apply(t as f64 * 1e-9, *f) {
-                self.to_plant.send(f, t + WIRE_NS + delay);
-            }
+            self.car.send_to_car(*f, t);
         }
         Ok(())
     }
