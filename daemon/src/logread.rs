@@ -471,21 +471,20 @@ impl<R: Read> LogReader<R> {
     /// reading after an error or the end returns None.
     pub fn next_message(&mut self) -> Result<Option<LogMessage>, LogReadError> {
         loop {
-            if self.chunk_pos < self.chunk.len() {
-                if let Some(m) = self.next_in_chunk()? {
-                    return Ok(Some(self.count(m)));
-                }
-                continue;
-            }
-            if self.done {
+            let next = if self.chunk_pos < self.chunk.len() {
+                self.next_in_chunk()
+            } else if self.done {
                 return Ok(None);
-            }
-            match self.next_top_level() {
+            } else {
+                self.next_top_level()
+            };
+            match next {
                 Ok(Some(m)) => return Ok(Some(self.count(m))),
                 Ok(None) => {}
                 Err(e) => {
                     self.done = true;
                     self.chunk.clear();
+                    self.chunk_pos = 0;
                     return Err(e);
                 }
             }

@@ -158,6 +158,44 @@ fn a_damaged_chunk_is_an_error_with_its_offset_not_a_short_log() {
         Err(felbrake::logread::LogReadError::Damaged { offset, .. }) => assert_eq!(offset, at),
         other => panic!("{other:?}"),
     }
+    // Streamed, the same error once, then the end: never the same record
+    // again and again.
+    let mut r = felbrake::logread::LogReader::from_bytes(&bad).unwrap();
+    let mut errors = 0;
+    for _ in 0..100_000 {
+        match r.next_message() {
+            Ok(Some(_)) => {}
+            Ok(None) => break,
+            Err(_) => errors += 1,
+        }
+    }
+    assert_eq!(errors, 1);
+    assert!(matches!(r.next_message(), Ok(None)));
+    // A chunk that checks (no CRC, no compression) around a message record
+    // too short to parse: damage inside the chunk, reported once.
+    let mut inner = vec![0x05];
+    inner.extend(3u64.to_le_bytes());
+    inner.extend([0u8; 3]);
+    let mut body = Vec::new();
+    body.extend(0u64.to_le_bytes());
+    body.extend(0u64.to_le_bytes());
+    body.extend((inner.len() as u64).to_le_bytes());
+    body.extend(0u32.to_le_bytes());
+    body.extend(0u32.to_le_bytes());
+    body.extend((inner.len() as u64).to_le_bytes());
+    body.extend(&inner);
+    let mut file = felbrake::logread::MAGIC.to_vec();
+    file.push(0x06);
+    file.extend((body.len() as u64).to_le_bytes());
+    file.extend(&body);
+    let mut r = felbrake::logread::LogReader::from_bytes(&file).unwrap();
+    match r.next_message() {
+        Err(felbrake::logread::LogReadError::Damaged { offset: 8, reason }) => {
+            assert!(reason.contains("inside a chunk"), "{reason}")
+        }
+        other => panic!("{other:?}"),
+    }
+    assert!(matches!(r.next_message(), Ok(None)));
     // Its length field hit: the finished file no longer adds up.
     let mut bad = good.clone();
     bad[at + 1] ^= 0x01;
