@@ -121,6 +121,22 @@ fn mem_available_bytes() -> Option<u64> {
     Some(kib.saturating_mul(1024))
 }
 
+/// The ID of the channel of `topic` among `channels`.
+fn channel_of(channels: &BTreeMap<u16, ChannelInfo>, topic: &str) -> Option<u16> {
+    channels
+        .iter()
+        .find(|(_, c)| c.topic == topic)
+        .map(|(&id, _)| id)
+}
+
+/// The metadata record called `name`, the first if there are several.
+fn metadata_of<'a>(
+    metadata: &'a [(String, BTreeMap<String, String>)],
+    name: &str,
+) -> Option<&'a BTreeMap<String, String>> {
+    metadata.iter().find(|(n, _)| n == name).map(|(_, m)| m)
+}
+
 /// The MCAP magic bytes.
 pub const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
 
@@ -285,10 +301,7 @@ impl LogFile {
 
     /// The channel ID of a topic.
     pub fn channel_of(&self, topic: &str) -> Option<u16> {
-        self.channels
-            .iter()
-            .find(|(_, c)| c.topic == topic)
-            .map(|(&id, _)| id)
+        channel_of(&self.channels, topic)
     }
 
     /// The messages of a topic, in order.
@@ -311,10 +324,7 @@ impl LogFile {
 
     /// A metadata record by name.
     pub fn metadata_of(&self, name: &str) -> Option<&BTreeMap<String, String>> {
-        self.metadata
-            .iter()
-            .find(|(n, _)| n == name)
-            .map(|(_, m)| m)
+        metadata_of(&self.metadata, name)
     }
 }
 
@@ -440,25 +450,14 @@ impl<R: Read> LogReader<R> {
         self.len <= MAGIC.len() as u64
     }
 
-    /// How far the reader has come, bytes from the file's start.
-    pub fn position(&self) -> u64 {
-        self.pos
-    }
-
     /// The channel ID of a topic, among the channels met so far.
     pub fn channel_of(&self, topic: &str) -> Option<u16> {
-        self.channels
-            .iter()
-            .find(|(_, c)| c.topic == topic)
-            .map(|(&id, _)| id)
+        channel_of(&self.channels, topic)
     }
 
     /// A metadata record by name, among those met so far.
     pub fn metadata_of(&self, name: &str) -> Option<&BTreeMap<String, String>> {
-        self.metadata
-            .iter()
-            .find(|(n, _)| n == name)
-            .map(|(_, m)| m)
+        metadata_of(&self.metadata, name)
     }
 
     /// The topic of a message's channel.

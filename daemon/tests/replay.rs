@@ -43,6 +43,20 @@ fn record_with(dir: &Path, cycles: u64, change: impl FnOnce(&mut Config)) -> Vec
     r.log.unwrap().files
 }
 
+/// `felbrake replay LOGS...` reproduces the log, `cycles` cycles of it.
+fn replays_exactly(logs: &[PathBuf], cycles: usize) {
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_felbrake"))
+        .arg("replay")
+        .args(logs)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        o.status.success() && err.contains(&format!("replay matches the log: {cycles} cycles")),
+        "{err}"
+    );
+}
+
 /// The parts of a cycle compared between a streamed and a whole reading.
 fn cycle_facts(c: &LoggedCycle) -> String {
     format!(
@@ -80,16 +94,7 @@ fn a_rotated_run_streams_cycle_by_cycle_as_it_reads_whole() {
     assert_eq!((n, whole.cycles.len()), (100, 100));
     assert_eq!(s.truncated(), None);
     // And the command line replays the parts, streamed, byte for byte.
-    let o = std::process::Command::new(env!("CARGO_BIN_EXE_felbrake"))
-        .arg("replay")
-        .args(&parts)
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(
-        o.status.success() && err.contains("matches the log: 100 cycles"),
-        "{err}"
-    );
+    replays_exactly(&parts, 100);
     // From the second part on, it is refused: not the start of a run.
     match CycleStream::open(&parts[1..], || unreachable!()) {
         Err(ReplayError::NotFelbrake(why)) => assert!(why.contains("first part"), "{why}"),
@@ -436,16 +441,7 @@ fn replay_refuses_to_write_over_the_log_it_replays() {
 #[test]
 fn a_log_recorded_before_the_restructuring_replays_byte_for_byte() {
     let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/step2-c82f441.mcap");
-    let o = std::process::Command::new(env!("CARGO_BIN_EXE_felbrake"))
-        .arg("replay")
-        .arg(&fixture)
-        .output()
-        .unwrap();
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(
-        o.status.success() && err.contains("replay matches the log: 150 cycles"),
-        "{err}"
-    );
+    replays_exactly(std::slice::from_ref(&fixture), 150);
     let rec = Recording::from_files(&[LogFile::read_path(&fixture).unwrap()]).unwrap();
     assert_eq!(replay(&rec, &WhatIf::default(), |_| {}), None);
 }
