@@ -122,6 +122,8 @@ pub struct LoopReport {
     pub period: Percentiles,
     /// Log records dropped because the logger fell behind.
     pub log_dropped: u64,
+    /// Weight snapshots the saver had no room for (a newer one followed).
+    pub weights_dropped: u64,
     /// Frames that could not be sent, after their retries.
     pub send_failures: u64,
     /// Sends repeated because the transmit queue was full.
@@ -348,6 +350,7 @@ pub fn run_loop<B: CanBus, C: Clock>(
         compute: compute.percentiles(),
         period: period_h.percentiles(),
         log_dropped: sink.dropped(),
+        weights_dropped: weights.map_or(0, |w| w.dropped()),
         send_failures,
         send_retries,
         rx: node.counters(),

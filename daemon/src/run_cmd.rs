@@ -253,12 +253,16 @@ fn print_report(r: &RunReport) {
         None => eprintln!("  log: off"),
     }
     eprintln!(
-        "  weights: {}; {}",
+        "  weights: {}; {}{}",
         r.weights_source,
         if r.weights_saved {
             "saved"
         } else {
             "NOT saved"
+        },
+        match c.weights_dropped {
+            0 => String::new(),
+            n => format!(" ({n} snapshots the saver had no room for, a newer one saved)"),
         }
     );
 }
