@@ -27,22 +27,15 @@ const NOT_ON_THE_CAR: &[(&str, &str)] = &[
     ("futures", "an async runtime"),
 ];
 
-/// The names of the crates in `felbrake`'s normal dependency tree.
+/// The names of the crates in `felbrake`'s normal dependency tree (not
+/// `--offline`: on a new machine the build has fetched only what this
+/// platform compiles, and cargo may want the other manifests of the lock).
 fn ecu_tree() -> Vec<String> {
     let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let out = std::process::Command::new(env!("CARGO"))
         .current_dir(&root)
         .args([
-            "tree",
-            "-e",
-            "normal",
-            "-p",
-            "felbrake",
-            "--prefix",
-            "none",
-            "--format",
-            "{p}",
-            "--offline",
+            "tree", "-e", "normal", "-p", "felbrake", "--prefix", "none", "--format", "{p}",
         ])
         .output()
         .expect("cargo tree");
