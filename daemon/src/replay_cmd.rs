@@ -497,15 +497,26 @@ impl ReplayWriter {
     }
 }
 
+/// Frames the reader may decode ahead of the sender: about a second of a
+/// busy bus, so that its work comes in small pieces between frames.
+const TO_BUS_QUEUE_FRAMES: usize = 256;
+
 /// Plays the logged received frames onto `iface` at their logged timing,
 /// read from the files as they are played.
+///
+/// A reader thread parses the files (a chunk's decompression and the JSON
+/// of each record) and hands frames through a bounded queue, so the sending
+/// thread does nothing between two frames but sleep and write: the timing
+/// of the replay does not carry a chunk's decompression. Started under a
+/// real-time policy (`chrt -f`), the sender keeps it and the reader drops
+/// to the background, so that the reader runs only when the sender waits.
 fn to_bus(paths: &[PathBuf], iface: &str) -> Result<()> {
     use socketcan::{CanSocket, Socket};
-    let mut readers = paths
+    let readers = paths
         .iter()
         .map(|p| {
             LogReader::open(p)
-                .map(|r| (p, r))
+                .map(|r| (p.clone(), r))
                 .with_context(|| p.display().to_string())
         })
         .collect::<Result<Vec<_>>>()?;
@@ -519,46 +530,57 @@ fn to_bus(paths: &[PathBuf], iface: &str) -> Result<()> {
         let names: Vec<_> = paths.iter().map(|p| p.display().to_string()).collect();
         names.join(", ")
     });
+    let (tx, rx) = std::sync::mpsc::sync_channel(TO_BUS_QUEUE_FRAMES);
+    let reader = std::thread::Builder::new()
+        .name("replay-read".into())
+        .spawn(move || {
+            // Failing only leaves it at the sender's priority.
+            let _ = felbrake::rt::set_background();
+            read_rx_frames(readers, &tx)
+        })
+        .context("starting the log reader thread")?;
     let start = clock.now_ns();
     let mut t0 = None;
     let (mut sent, mut failed) = (0u64, 0u64);
     let mut next_report = start + 5_000_000_000;
-    for (path, reader) in &mut readers {
-        let mut k = 0u64;
-        while let Some(m) = reader
-            .next_message()
-            .with_context(|| path.display().to_string())?
-        {
-            if reader.topic_of(&m) != Some(topic::CAN_RX) {
-                continue;
+    let mut read_error = None;
+    for item in rx {
+        let f = match item {
+            Ok(f) => f,
+            Err(e) => {
+                read_error = Some(e);
+                break;
             }
-            let f = FrameJson::parse_mono(&m.data)
-                .map_err(|e| anyhow::anyhow!("{}: /can/rx record {k}: {e}", path.display()))?;
-            k += 1;
-            let t0 = *t0.get_or_insert(f.t_ns);
-            clock.sleep_until(start + f.t_ns.saturating_sub(t0));
-            let Some(cf) = can_defs::socket::to_socketcan(&f) else {
+        };
+        let t0 = *t0.get_or_insert(f.t_ns);
+        clock.sleep_until(start + f.t_ns.saturating_sub(t0));
+        let Some(cf) = can_defs::socket::to_socketcan(&f) else {
+            failed += 1;
+            continue;
+        };
+        match sock.write_frame(&cf) {
+            Ok(()) => sent += 1,
+            Err(e) => {
                 failed += 1;
-                continue;
-            };
-            match sock.write_frame(&cf) {
-                Ok(()) => sent += 1,
-                Err(e) => {
-                    failed += 1;
-                    if failed.is_power_of_two() {
-                        eprintln!("send failed ({failed} so far): {e}");
-                    }
+                if failed.is_power_of_two() {
+                    eprintln!("send failed ({failed} so far): {e}");
                 }
             }
-            let now = clock.now_ns();
-            if now >= next_report {
-                eprintln!(
-                    "  {:.1} s played, {sent} frames sent",
-                    (now - start) as f64 * 1e-9
-                );
-                next_report = now + 5_000_000_000;
-            }
         }
+        let now = clock.now_ns();
+        if now >= next_report {
+            eprintln!(
+                "  {:.1} s played, {sent} frames sent",
+                (now - start) as f64 * 1e-9
+            );
+            next_report = now + 5_000_000_000;
+        }
+    }
+    if reader.join().is_err() {
+        bail!("the log reader thread panicked");
+    }
+    if let Some(e) = read_error {
+        return Err(e);
     }
     if t0.is_none() {
         bail!("the log holds no received frame to play");
@@ -568,4 +590,30 @@ fn to_bus(paths: &[PathBuf], iface: &str) -> Result<()> {
         bail!("{failed} frames could not be sent");
     }
     Ok(())
+}
+
+/// The reader thread of [`to_bus`]: every `/can/rx` frame of the files in
+/// order, then the end; an error is sent as the last item. It stops when the
+/// sender has gone.
+fn read_rx_frames(
+    readers: Vec<(PathBuf, LogReader<std::io::BufReader<std::fs::File>>)>,
+    tx: &std::sync::mpsc::SyncSender<Result<can_defs::Frame>>,
+) {
+    for (path, mut reader) in readers {
+        let mut k = 0u64;
+        loop {
+            let item = match reader.next_message() {
+                Ok(None) => break,
+                Ok(Some(m)) if reader.topic_of(&m) != Some(topic::CAN_RX) => continue,
+                Ok(Some(m)) => FrameJson::parse_mono(&m.data)
+                    .map_err(|e| anyhow::anyhow!("{}: /can/rx record {k}: {e}", path.display())),
+                Err(e) => Err(anyhow::Error::new(e).context(path.display().to_string())),
+            };
+            k += 1;
+            let stop = item.is_err();
+            if tx.send(item).is_err() || stop {
+                return;
+            }
+        }
+    }
 }

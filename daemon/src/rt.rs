@@ -3,8 +3,8 @@
 //! how to grant it.
 
 use thread_priority::{
-    RealtimeThreadSchedulePolicy, ThreadPriority, ThreadPriorityValue, ThreadSchedulePolicy,
-    set_thread_priority_and_policy, thread_native_id,
+    NormalThreadSchedulePolicy, RealtimeThreadSchedulePolicy, ThreadPriority, ThreadPriorityValue,
+    ThreadSchedulePolicy, set_thread_priority_and_policy, thread_native_id,
 };
 
 /// How to grant the privileges, for the error messages.
@@ -32,6 +32,9 @@ pub enum RtError {
         /// What the system said.
         reason: String,
     },
+    /// The thread could not be put in the background.
+    #[error("cannot lower the thread's priority: {0}")]
+    Background(String),
     /// The thread could not be pinned.
     #[error("cannot pin the control thread to CPU {cpu}: {source}")]
     Affinity {
@@ -69,6 +72,18 @@ pub fn set_fifo(priority: u8) -> Result<(), RtError> {
             other => other.to_string(),
         },
     })
+}
+
+/// Puts the calling thread under SCHED_OTHER at nice 19: work that must
+/// never delay a real-time thread it shares a CPU with (a thread inherits
+/// its creator's policy). Lowering one's own priority needs no privilege.
+pub fn set_background() -> Result<(), RtError> {
+    set_thread_priority_and_policy(
+        thread_native_id(),
+        ThreadPriority::Min,
+        ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Other),
+    )
+    .map_err(|e| RtError::Background(e.to_string()))
 }
 
 /// Whether this process may run on `cpu` (its affinity mask, which also
@@ -156,6 +171,28 @@ mod tests {
             e.contains("CAP_IPC_LOCK") && e.contains("LimitMEMLOCK"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn a_background_thread_leaves_fifo_for_other_at_nice_19() {
+        // Root here may take FIFO first (as `chrt -f` does to a player); an
+        // ordinary user starts under OTHER and only its nice changes.
+        std::thread::spawn(|| {
+            let _ = set_fifo(10);
+            set_background().expect("lowering one's own priority needs no privilege");
+            let policy = thread_priority::thread_schedule_policy().expect("policy");
+            assert_eq!(
+                policy,
+                ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Other)
+            );
+            // proc(5): field 19 of the thread's stat is its nice value.
+            let stat = std::fs::read_to_string("/proc/thread-self/stat").expect("stat");
+            let after_name = &stat[stat.rfind(')').expect("a name") + 2..];
+            let nice = after_name.split(' ').nth(19 - 3).expect("field 19");
+            assert_eq!(nice, "19");
+        })
+        .join()
+        .expect("the thread ran its checks");
     }
 
     #[test]
