@@ -176,7 +176,285 @@ fn rx_slot(id: u32) -> Option<usize> {
     RX_IDS.iter().position(|&i| i == id)
 }
 
+/// One `/log` line per second at most for a recurring event; every
+/// occurrence is in the log's other topics anyway.
+#[derive(Debug, Clone, Copy, Default)]
+struct OncePerSecond {
+    last_ns: u64,
+}
+
+impl OncePerSecond {
+    /// Whether an event at `now_ns` may be logged (and, if so, it is).
+    fn allow(&mut self, now_ns: u64) -> bool {
+        let allowed = self.last_ns == 0 || now_ns - self.last_ns >= 1_000_000_000;
+        if allowed {
+            self.last_ns = now_ns;
+        }
+        allowed
+    }
+}
+
+/// The loop's memory from cycle to cycle: what it counts for the report
+/// and what it compares against to log changes.
+struct LoopState {
+    latency: Histogram,
+    compute: Histogram,
+    period: Histogram,
+    overruns: u64,
+    missed_deadlines: u64,
+    error_frames: u64,
+    send_failures: u64,
+    send_retries: u64,
+    rejects: [u64; RX_IDS.len()],
+    reject_lines: [OncePerSecond; RX_IDS.len()],
+    send_error_lines: OncePerSecond,
+    last_weights: [f64; N_PARAMS],
+    last_state: CtrlState,
+    last_bus: Option<FaultCode>,
+    last_wake: Option<u64>,
+    index: u64,
+}
+
+/// When this cycle woke, against its deadline.
+#[derive(Debug, Clone, Copy)]
+struct Wake {
+    deadline_ns: u64,
+    mono_ns: u64,
+    wall_ns: u64,
+    late_ns: i64,
+}
+
+/// When the next cycle is due, and what this one cost.
+#[derive(Debug, Clone, Copy)]
+struct Finish {
+    next_ns: u64,
+    compute_ns: u64,
+    overrun: bool,
+    missed: u32,
+}
+
+impl LoopState {
+    fn new(node: &ControlNode) -> Self {
+        Self {
+            latency: Histogram::new(),
+            compute: Histogram::new(),
+            period: Histogram::new(),
+            overruns: 0,
+            missed_deadlines: 0,
+            error_frames: 0,
+            send_failures: 0,
+            send_retries: 0,
+            rejects: [0; RX_IDS.len()],
+            reject_lines: [OncePerSecond::default(); RX_IDS.len()],
+            send_error_lines: OncePerSecond::default(),
+            last_weights: node.controller().network().params(),
+            last_state: node.controller().state(),
+            last_bus: None,
+            last_wake: None,
+            index: 0,
+        }
+    }
+
+    /// Sleeps to the deadline and records how late the wake-up was.
+    fn wake<C: Clock>(&mut self, clock: &mut C, deadline_ns: u64) -> Wake {
+        clock.sleep_until(deadline_ns);
+        let mono_ns = clock.now_ns();
+        let wall_ns = clock.wall_ns();
+        let late_ns = mono_ns as i64 - deadline_ns as i64;
+        self.latency.record(late_ns);
+        if let Some(prev) = self.last_wake {
+            self.period.record((mono_ns - prev) as i64);
+        }
+        Wake {
+            deadline_ns,
+            mono_ns,
+            wall_ns,
+            late_ns,
+        }
+    }
+
+    /// Reads what the bus holds (at most `max` frames) into the node:
+    /// the frames read.
+    fn drain<B: CanBus>(
+        &mut self,
+        bus: &mut B,
+        node: &mut ControlNode,
+        sink: &mut LogSink,
+        w: &Wake,
+        max: usize,
+    ) -> u32 {
+        let mut n_rx = 0u32;
+        for _ in 0..max {
+            match bus.recv(w.mono_ns, w.wall_ns) {
+                Recv::Frame(f) => {
+                    let v = node.on_frame(&f);
+                    sink.push(Record::Rx(f, v));
+                    n_rx += 1;
+                    if let (Verdict::Rejected(_), Some(k)) = (v, rx_slot(f.id)) {
+                        self.rejects[k] += 1;
+                        if self.reject_lines[k].allow(w.mono_ns) {
+                            sink.push(Record::Event(
+                                w.mono_ns,
+                                Event::Rejected {
+                                    id: f.id,
+                                    verdict: v,
+                                    total: self.rejects[k],
+                                },
+                            ));
+                        }
+                    }
+                }
+                Recv::Error(_) => self.error_frames += 1,
+                Recv::Empty => break,
+            }
+        }
+        n_rx
+    }
+
+    /// The bus's fault, logged when it changes.
+    fn bus_fault<B: CanBus>(&mut self, bus: &B, sink: &mut LogSink, w: &Wake) -> Option<FaultCode> {
+        let io_fault = bus.fault();
+        if io_fault != self.last_bus {
+            sink.push(Record::Event(w.mono_ns, Event::Bus { fault: io_fault }));
+            self.last_bus = io_fault;
+        }
+        io_fault
+    }
+
+    /// Sends the cycle's frames, each retried within the first half of
+    /// the period.
+    fn send<B: CanBus, C: Clock>(
+        &mut self,
+        bus: &mut B,
+        clock: &mut C,
+        sink: &mut LogSink,
+        w: &Wake,
+        until_ns: u64,
+        frames: [Frame; 2],
+    ) {
+        for f in frames {
+            let (ok, retries) = send_retrying(bus, clock, &f, until_ns);
+            self.send_retries += u64::from(retries);
+            if let Err(errno) = ok {
+                self.send_failures += 1;
+                if self.send_error_lines.allow(w.mono_ns) {
+                    sink.push(Record::Event(
+                        w.mono_ns,
+                        Event::SendFailed { id: f.id, errno },
+                    ));
+                }
+            }
+            sink.push(Record::Tx(f, ok.is_ok()));
+        }
+    }
+
+    /// Logs what changed in the controller: its state, a non-finite
+    /// network output, weights that moved (offered to the saver too).
+    fn log_changes(
+        &mut self,
+        node: &ControlNode,
+        o: &controller::Outputs,
+        sink: &mut LogSink,
+        weights: Option<&mut SaverHandle>,
+        w: &Wake,
+        weights_change: f64,
+    ) {
+        if o.state != self.last_state {
+            sink.push(Record::Event(
+                w.mono_ns,
+                Event::State {
+                    from: self.last_state,
+                    to: o.state,
+                    fault: o.fault,
+                },
+            ));
+            self.last_state = o.state;
+        }
+        if o.flags.nan_fallback {
+            sink.push(Record::Event(w.mono_ns, Event::NonFinite));
+        }
+        let params = node.controller().network().params();
+        if distance(&params, &self.last_weights) > weights_change {
+            sink.push(Record::Weights(
+                w.mono_ns,
+                WeightsReason::Changed,
+                node.controller().updates(),
+                params,
+            ));
+            if let Some(h) = weights {
+                h.offer(params);
+            }
+            self.last_weights = params;
+        }
+    }
+
+    /// Ends the cycle's work: its compute time, and the next deadline,
+    /// skipping those already past rather than running a burst.
+    fn finish<C: Clock>(
+        &mut self,
+        clock: &mut C,
+        sink: &mut LogSink,
+        w: &Wake,
+        period_ns: u64,
+    ) -> Finish {
+        let end = clock.now_ns();
+        let compute_ns = end.saturating_sub(w.mono_ns);
+        self.compute.record(compute_ns as i64);
+        let mut next_ns = w.deadline_ns + period_ns;
+        let overrun = end > next_ns;
+        let mut missed = 0u32;
+        if overrun {
+            self.overruns += 1;
+            sink.push(Record::Event(
+                w.mono_ns,
+                Event::Overrun {
+                    late_ns: end - next_ns,
+                },
+            ));
+            while next_ns <= end {
+                next_ns += period_ns;
+                missed += 1;
+            }
+            self.missed_deadlines += u64::from(missed);
+        }
+        Finish {
+            next_ns,
+            compute_ns,
+            overrun,
+            missed,
+        }
+    }
+
+    fn report(
+        self,
+        node: &ControlNode,
+        sink: &LogSink,
+        weights: Option<&mut SaverHandle>,
+        by_signal: bool,
+    ) -> LoopReport {
+        LoopReport {
+            cycles: self.index,
+            overruns: self.overruns,
+            missed_deadlines: self.missed_deadlines,
+            wake_latency: self.latency.percentiles(),
+            compute: self.compute.percentiles(),
+            period: self.period.percentiles(),
+            log_dropped: sink.dropped(),
+            weights_dropped: weights.map_or(0, |w| w.dropped()),
+            send_failures: self.send_failures,
+            send_retries: self.send_retries,
+            rx: node.counters(),
+            error_frames: self.error_frames,
+            final_state: node.controller().state(),
+            stopped_by_signal: by_signal,
+        }
+    }
+}
+
 /// Runs the loop until `shared.stop` is set or `max_cycles` have run.
+///
+/// Each cycle: wake at the deadline, drain the bus, run the node, send,
+/// log what changed, take the cycle's time, log the cycle.
 pub fn run_loop<B: CanBus, C: Clock>(
     bus: &mut B,
     clock: &mut C,
@@ -187,177 +465,63 @@ pub fn run_loop<B: CanBus, C: Clock>(
     shared: &LoopShared,
 ) -> LoopReport {
     let period = opts.period_ns.max(1);
-    let mut latency = Histogram::new();
-    let mut compute = Histogram::new();
-    let mut period_h = Histogram::new();
-    let (mut overruns, mut missed_total, mut error_frames) = (0u64, 0u64, 0u64);
-    let (mut send_failures, mut send_retries) = (0u64, 0u64);
-    let mut last_reject_ns = [0u64; RX_IDS.len()];
-    let mut rejects = [0u64; RX_IDS.len()];
-    let mut last_send_err_ns = 0u64;
-    let mut last_weights: [f64; N_PARAMS] = node.controller().network().params();
-    let mut last_state = node.controller().state();
-    let mut last_bus: Option<FaultCode> = None;
-    let mut last_wake: Option<u64> = None;
+    let mut st = LoopState::new(node);
     let mut deadline = clock.now_ns();
-    let mut index = 0u64;
-    let mut by_signal = false;
-
-    loop {
-        clock.sleep_until(deadline);
-        let wake = clock.now_ns();
-        let wall = clock.wall_ns();
-        let late = wake as i64 - deadline as i64;
-        latency.record(late);
-        if let Some(prev) = last_wake {
-            period_h.record((wake - prev) as i64);
-        }
-        bus.maintain(wake);
-
-        // Drain the bus.
-        let mut n_rx = 0u32;
-        for _ in 0..opts.max_frames_per_cycle {
-            match bus.recv(wake, wall) {
-                Recv::Frame(f) => {
-                    let v = node.on_frame(&f);
-                    sink.push(Record::Rx(f, v));
-                    n_rx += 1;
-                    if let (Verdict::Rejected(_), Some(k)) = (v, rx_slot(f.id)) {
-                        rejects[k] += 1;
-                        // One /log line per message and second at most; every
-                        // frame is in /can/rx with its verdict anyway.
-                        if last_reject_ns[k] == 0 || wake - last_reject_ns[k] >= 1_000_000_000 {
-                            last_reject_ns[k] = wake;
-                            sink.push(Record::Event(
-                                wake,
-                                Event::Rejected {
-                                    id: f.id,
-                                    verdict: v,
-                                    total: rejects[k],
-                                },
-                            ));
-                        }
-                    }
-                }
-                Recv::Error(_) => error_frames += 1,
-                Recv::Empty => break,
-            }
-        }
-        let io_fault = bus.fault();
-        if io_fault != last_bus {
-            sink.push(Record::Event(wake, Event::Bus { fault: io_fault }));
-            last_bus = io_fault;
-        }
-
-        let dt_s = last_wake.map_or(period as f64 * 1e-9, |p| (wake - p) as f64 * 1e-9);
-        let out = node.cycle(wake, dt_s, io_fault);
-        for f in [out.cmd, out.status] {
-            let (ok, retries) = send_retrying(bus, clock, &f, deadline + period / 2);
-            send_retries += u64::from(retries);
-            if let Err(errno) = ok {
-                send_failures += 1;
-                if last_send_err_ns == 0 || wake - last_send_err_ns >= 1_000_000_000 {
-                    last_send_err_ns = wake;
-                    sink.push(Record::Event(wake, Event::SendFailed { id: f.id, errno }));
-                }
-            }
-            sink.push(Record::Tx(f, ok.is_ok()));
-        }
-        let o = &out.outputs;
-        if o.state != last_state {
-            sink.push(Record::Event(
-                wake,
-                Event::State {
-                    from: last_state,
-                    to: o.state,
-                    fault: o.fault,
-                },
-            ));
-            last_state = o.state;
-        }
-        if o.flags.nan_fallback {
-            sink.push(Record::Event(wake, Event::NonFinite));
-        }
-        let params = node.controller().network().params();
-        if distance(&params, &last_weights) > opts.weights_change {
-            sink.push(Record::Weights(
-                wake,
-                WeightsReason::Changed,
-                node.controller().updates(),
-                params,
-            ));
-            if let Some(w) = weights.as_deref_mut() {
-                w.offer(params);
-            }
-            last_weights = params;
-        }
-
-        let end = clock.now_ns();
-        let compute_ns = end.saturating_sub(wake);
-        compute.record(compute_ns as i64);
-        let mut next = deadline + period;
-        let overrun = end > next;
-        let mut missed = 0u32;
-        if overrun {
-            overruns += 1;
-            sink.push(Record::Event(
-                wake,
-                Event::Overrun {
-                    late_ns: end - next,
-                },
-            ));
-            // Skip the deadlines already past rather than running a burst.
-            while next <= end {
-                next += period;
-                missed += 1;
-            }
-            missed_total += u64::from(missed);
-        }
+    let by_signal = loop {
+        let w = st.wake(clock, deadline);
+        bus.maintain(w.mono_ns);
+        let n_rx = st.drain(bus, node, sink, &w, opts.max_frames_per_cycle);
+        let io_fault = st.bus_fault(bus, sink, &w);
+        let dt_s = st
+            .last_wake
+            .map_or(period as f64 * 1e-9, |p| (w.mono_ns - p) as f64 * 1e-9);
+        let out = node.cycle(w.mono_ns, dt_s, io_fault);
+        st.send(
+            bus,
+            clock,
+            sink,
+            &w,
+            deadline + period / 2,
+            [out.cmd, out.status],
+        );
+        st.log_changes(
+            node,
+            &out.outputs,
+            sink,
+            weights.as_deref_mut(),
+            &w,
+            opts.weights_change,
+        );
+        let fin = st.finish(clock, sink, &w, period);
         sink.push(Record::Cycle(CycleLog {
             timing: CycleTiming {
-                index,
-                t_mono_ns: wake,
-                t_wall_ns: wall,
+                index: st.index,
+                t_mono_ns: w.mono_ns,
+                t_wall_ns: w.wall_ns,
                 dt_s,
                 io_fault,
-                wake_latency_ns: late,
-                compute_ns,
-                overrun,
-                missed_deadlines: missed,
+                wake_latency_ns: w.late_ns,
+                compute_ns: fin.compute_ns,
+                overrun: fin.overrun,
+                missed_deadlines: fin.missed,
                 log_dropped: sink.dropped(),
             },
             out,
             learning_enabled: node.controller().config().learning,
             rx_frames: n_rx,
         }));
-        index += 1;
-        last_wake = Some(wake);
-        shared.progress.store(index, Ordering::Release);
+        st.index += 1;
+        st.last_wake = Some(w.mono_ns);
+        shared.progress.store(st.index, Ordering::Release);
         if shared.stop.load(Ordering::Acquire) {
-            by_signal = true;
-            break;
+            break true;
         }
-        if opts.max_cycles.is_some_and(|m| index >= m) {
-            break;
+        if opts.max_cycles.is_some_and(|m| st.index >= m) {
+            break false;
         }
-        deadline = next;
-    }
-    LoopReport {
-        cycles: index,
-        overruns,
-        missed_deadlines: missed_total,
-        wake_latency: latency.percentiles(),
-        compute: compute.percentiles(),
-        period: period_h.percentiles(),
-        log_dropped: sink.dropped(),
-        weights_dropped: weights.map_or(0, |w| w.dropped()),
-        send_failures,
-        send_retries,
-        rx: node.counters(),
-        error_frames,
-        final_state: node.controller().state(),
-        stopped_by_signal: by_signal,
-    }
+        deadline = fin.next_ns;
+    };
+    st.report(node, sink, weights, by_signal)
 }
 
 fn distance(a: &[f64; N_PARAMS], b: &[f64; N_PARAMS]) -> f64 {
