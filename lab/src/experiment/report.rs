@@ -214,10 +214,30 @@ fn zip(t: &[f64], y: &[f64]) -> Vec<(f64, f64)> {
 }
 
 /// The paper-like figures; returns their base names.
+/// A figure written: its file name (no extension) and its caption.
+type Fig = Option<(String, String)>;
+
+/// The paper report's figures, written to `dir`: their names and captions.
 fn paper_figures(r: &PaperResults, dir: &Path) -> Result<Vec<(String, String)>, PlotError> {
-    let mut figs = Vec::new();
-    let p = Mode::Paper;
-    let step1: Vec<&Trial> = r.find(p, "step1", "FEL").collect();
+    let figs = [
+        fig_step1(r, dir)?,
+        fig_step2(r, dir)?,
+        fig_generalisation(r, dir)?,
+        fig_adaptation(r, dir)?,
+        fig_learning_curve(r, dir)?,
+        fig_learned_f(r, dir)?,
+    ];
+    Ok(figs.into_iter().flatten().collect())
+}
+
+/// The FEL trials of step 1 in the paper's controller.
+fn step1_trials(r: &PaperResults) -> Vec<&Trial> {
+    r.find(Mode::Paper, "step1", "FEL").collect()
+}
+
+/// Fig. 8: step 1, trials 1, 10 and 20.
+fn fig_step1(r: &PaperResults, dir: &Path) -> Result<Fig, PlotError> {
+    let step1 = step1_trials(r);
     let n = step1.len();
     let picks: Vec<&Trial> = [1, 10, 20]
         .iter()
@@ -261,9 +281,12 @@ fn paper_figures(r: &PaperResults, dir: &Path) -> Result<Vec<(String, String)>, 
             },
         ],
     )?;
-    figs.push((name.into(), "Step 1, trials 1, 10 and 20: brake pressure, velocity against the desired pattern, velocity error".into()));
+    Ok(Some((name.into(), "Step 1, trials 1, 10 and 20: brake pressure, velocity against the desired pattern, velocity error".into())))
+}
 
-    if let Some(t) = fel(r, p, "step2", "step2", true) {
+/// Fig. 9: step 2 in both controllers and the baselines.
+fn fig_step2(r: &PaperResults, dir: &Path) -> Result<Fig, PlotError> {
+    if let Some(t) = fel(r, Mode::Paper, "step2", "step2", true) {
         let name = "fig9_step2";
         let v =
             |s: &super::Series| zip(&s.t_s, &s.v_mps.iter().map(|v| v * 3.6).collect::<Vec<_>>());
@@ -303,12 +326,16 @@ fn paper_figures(r: &PaperResults, dir: &Path) -> Result<Vec<(String, String)>, 
                 },
             ],
         )?;
-        figs.push((name.into(), "Step 2: brake pressure; velocity of FEL and the baselines against the pattern; feedforward and feedback currents".into()));
+        return Ok(Some((name.into(), "Step 2: brake pressure; velocity of FEL and the baselines against the pattern; feedforward and feedback currents".into())));
     }
+    Ok(None)
+}
 
+/// Fig. 10: generalisation with learning off.
+fn fig_generalisation(r: &PaperResults, dir: &Path) -> Result<Fig, PlotError> {
     let mut panels = Vec::new();
     for sc in ["gen_20kph_0.2g", "gen_30kph_0.15g"] {
-        if let Some(t) = fel(r, p, "generalisation", sc, false) {
+        if let Some(t) = fel(r, Mode::Paper, "generalisation", sc, false) {
             panels.push(Panel {
                 y_label: format!("{sc}, km/h"),
                 lines: vec![
@@ -326,22 +353,26 @@ fn paper_figures(r: &PaperResults, dir: &Path) -> Result<Vec<(String, String)>, 
             "time, s",
             &panels,
         )?;
-        figs.push((
+        return Ok(Some((
             name.into(),
             "Generalisation with learning off: 20 km/h at 0.2 G and 30 km/h at 0.15 G".into(),
-        ));
+        )));
     }
+    Ok(None)
+}
 
+/// Fig. 11: adaptation, learning on against off.
+fn fig_adaptation(r: &PaperResults, dir: &Path) -> Result<Fig, PlotError> {
     let mut panels = Vec::new();
     for sc in ["downgrade3", "mass_plus200"] {
         let mut lines = Vec::new();
         for (c, learning) in [(0, true), (1, false)] {
-            if let Some(t) = fel(r, p, "adaptation", sc, learning) {
+            if let Some(t) = fel(r, Mode::Paper, "adaptation", sc, learning) {
                 let lab = format!("learning {}", if learning { "on" } else { "off" });
                 lines.push(series_line(t, v_kph, &lab, c, false));
             }
         }
-        if let Some(t) = fel(r, p, "adaptation", sc, true) {
+        if let Some(t) = fel(r, Mode::Paper, "adaptation", sc, true) {
             lines.push(series_line(t, v_des_kph, "desired", 5, true));
         }
         panels.push(Panel {
@@ -356,11 +387,15 @@ fn paper_figures(r: &PaperResults, dir: &Path) -> Result<Vec<(String, String)>, 
         "time, s",
         &panels,
     )?;
-    figs.push((
+    Ok(Some((
         name.into(),
         "Adaptation: 3 % downgrade and +200 kg, learning on against off".into(),
-    ));
+    )))
+}
 
+/// Step 1's learning curve: RMS error and feedback share by trial.
+fn fig_learning_curve(r: &PaperResults, dir: &Path) -> Result<Fig, PlotError> {
+    let step1 = step1_trials(r);
     let rms: Vec<(f64, f64)> = step1
         .iter()
         .map(|t| (f64::from(t.trial), t.metrics.rms_v_error_mps))
@@ -395,11 +430,14 @@ fn paper_figures(r: &PaperResults, dir: &Path) -> Result<Vec<(String, String)>, 
             },
         ],
     )?;
-    figs.push((
+    Ok(Some((
         name.into(),
         "Step 1: RMS velocity error and feedback share of the command by trial".into(),
-    ));
+    )))
+}
 
+/// What the network learned after step 2, in both controllers.
+fn fig_learned_f(r: &PaperResults, dir: &Path) -> Result<Fig, PlotError> {
     if let (Some(w), Some(wp)) = (r.weights_step2, r.paper_weights_step2) {
         let name = "fig_learned_f";
         figure(
@@ -417,15 +455,15 @@ fn paper_figures(r: &PaperResults, dir: &Path) -> Result<Vec<(String, String)>, 
                 },
             ],
         )?;
-        figs.push((
+        return Ok(Some((
             name.into(),
             "The network's part of the command after step 2, against V_d, one line per G_d: in felbrake's \
              controller (on top of the brake model's inverse, scaled by sigma = G_d / g_norm) and as in the paper \
              (the whole feedforward)"
                 .into(),
-        ));
+        )));
     }
-    Ok(figs)
+    Ok(None)
 }
 
 /// G_d of the learned-F figure's lines, m/s^2.
@@ -484,6 +522,20 @@ pub fn write_paper(
     let figs = paper_figures(r, dir).map_err(std::io::Error::other)?;
 
     let mut md = String::new();
+    md_intro(&mut md, command);
+    md_claims(&mut md, &claims);
+    md_step1(&mut md, r);
+    md_baselines(&mut md, r);
+    md_downgrade(&mut md, r);
+    md_trials(&mut md, r);
+    md_figures(&mut md, &figs);
+    md_differences(&mut md);
+    std::fs::write(dir.join("REPORT.md"), md)?;
+    Ok(claims)
+}
+
+/// The report's title and what made it.
+fn md_intro(md: &mut String, command: &str) {
     let _ = writeln!(md, "# felbrake: the paper's experiments in simulation\n");
     let _ = writeln!(
         md,
@@ -492,11 +544,15 @@ pub fn write_paper(
          Generated by `{command}` (felbrake {}); every number below is in `summary.json`.\n",
         env!("CARGO_PKG_VERSION")
     );
+}
+
+/// The paper's claims against ours.
+fn md_claims(md: &mut String, claims: &[Claim]) {
     let _ = writeln!(
         md,
         "## The paper's claims and ours\n\n| the paper | ours | agrees |\n|---|---|---|"
     );
-    for c in &claims {
+    for c in claims {
         let _ = writeln!(
             md,
             "| {} | {} | {} |",
@@ -505,6 +561,10 @@ pub fn write_paper(
             if c.holds { "yes" } else { "**no**" }
         );
     }
+}
+
+/// Step 1's table, trial by trial.
+fn md_step1(md: &mut String, r: &PaperResults) {
     let _ = writeln!(
         md,
         "\n## Step 1: learning over the trials (FEL, eta 0.001, weights uniform in [-1, 1])\n"
@@ -520,6 +580,10 @@ pub fn write_paper(
             t.trial, t.metrics.rms_v_error_mps, t.metrics.max_v_error_mps, t.metrics.feedback_share
         );
     }
+}
+
+/// FEL in both controllers against the baselines, scenario by scenario.
+fn md_baselines(md: &mut String, r: &PaperResults) {
     let _ = writeln!(md, "\n## FEL against the baselines\n");
     let _ = writeln!(
         md,
@@ -576,6 +640,10 @@ pub fn write_paper(
             cell(pick(Mode::Felbrake, "PID", None))
         );
     }
+}
+
+/// Why the two controllers differ on the downgrade with learning off.
+fn md_downgrade(md: &mut String, r: &PaperResults) {
     if let (Some(pp), Some(fb)) = (
         fel(r, Mode::Paper, "adaptation", "downgrade3", false),
         fel(r, Mode::Felbrake, "adaptation", "downgrade3", false),
@@ -600,6 +668,10 @@ pub fn write_paper(
             fb.metrics.stop_error_m
         );
     }
+}
+
+/// Every trial's row.
+fn md_trials(md: &mut String, r: &PaperResults) {
     let _ = writeln!(
         md,
         "\n## Every trial\n\n{TRIAL_HEADER}{}",
@@ -609,13 +681,21 @@ pub fn write_paper(
             .collect::<Vec<_>>()
             .join("\n")
     );
+}
+
+/// The figures with their captions.
+fn md_figures(md: &mut String, figs: &[(String, String)]) {
     let _ = writeln!(md, "\n## Figures\n");
-    for (name, caption) in &figs {
+    for (name, caption) in figs {
         let _ = writeln!(
             md,
             "**{caption}** ([SVG]({name}.svg))\n\n![{caption}]({name}.png)\n"
         );
     }
+}
+
+/// What differs from the paper's set-up.
+fn md_differences(md: &mut String) {
     let _ = writeln!(
         md,
         "## How this differs from the paper\n\n\
@@ -623,8 +703,6 @@ pub fn write_paper(
          and its mass, drag and rolling resistance are plausible values, not the paper's measurements, so the figures compare in \
          shape, not in absolute value. The paper shows its results as plots; the \"paper\" column states what its text claims."
     );
-    std::fs::write(dir.join("REPORT.md"), md)?;
-    Ok(claims)
 }
 
 /// The sweep's figures for one law and one hold setting.
