@@ -15,6 +15,7 @@ fn inputs(v: f64, dist_m: f64) -> Inputs {
             dist_m,
             v_rel_mps: -v,
             wheel_mps: None,
+            age_s: 0.0,
         }),
         driver: Some(DriverInputs {
             armed: true,

@@ -16,7 +16,13 @@
 //! brakes: a positive feedback through the estimate, which behind braking
 //! leads swung the pressure between 0.1 and 5 MPa. Below the cut-off the
 //! own speed is `v_lead - v_rel` (for a stopped lead, `-v_rel`), so the
-//! loop stays closed down to rest.
+//! loop stays closed down to rest. That reading is up to a radar period
+//! old ([`LeadInput::age_s`]); braking at 1 m/s^2, 50 ms is 0.05 m/s, a
+//! quarter of the speed in the last centimetres, and taken as it stands it
+//! kept the brake on too long and then let it off too fast. It is carried
+//! to the cycle's time by the deceleration the measured pressure gives by
+//! the brake model (never through rest: a braked car standing still is not
+//! decelerating).
 //!
 //! The lead's stop point, seen from our bumper, is `d + v_lead^2 / 2 a_lead`
 //! while it brakes (just `d` once it has stopped); it is where the stop is
@@ -33,6 +39,10 @@
 
 use crate::config::ControllerConfig;
 use crate::supervisor::LeadInput;
+
+/// The oldest a radar reading is carried forward from, s: two of its
+/// 50 ms periods; an older one is stale for the node anyway.
+const MAX_READING_AGE_S: f64 = 0.1;
 
 /// Where the own speed came from this cycle.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
@@ -128,6 +138,9 @@ pub struct Estimator {
     pending: Option<(f64, f64)>,
     /// How long the lead has been seen braking, s.
     lead_braking_s: f64,
+    /// Last cycle's own speed from the radar as read, before it was
+    /// carried to the cycle's time (m/s; NaN when it was not the source).
+    v_radar_read_mps: f64,
 }
 
 impl Default for Estimator {
@@ -224,6 +237,7 @@ impl Estimator {
             lead_slow: LeadTrack::NONE,
             pending: None,
             lead_braking_s: 0.0,
+            v_radar_read_mps: f64::NAN,
         }
     }
 
@@ -239,19 +253,24 @@ impl Estimator {
         self.lead_slow = LeadTrack::NONE;
         self.pending = None;
         self.lead_braking_s = 0.0;
+        self.v_radar_read_mps = f64::NAN;
         self.last.gap_m = f64::NAN;
         self.last.gap_source = GapSource::None;
     }
 
     /// One cycle. `wheel_mps` is the mean wheel speed (a 0 below the
     /// cut-off), `lead` the radar if fresh and finite, `braking` whether a
-    /// stop is under way (a radar jump further away is then not believed).
+    /// stop is under way (a radar jump further away is then not believed),
+    /// `decel_model_mps2` the deceleration the measured brake pressure gives
+    /// by the brake model, if there is one (it carries a radar reading to
+    /// the cycle's time).
     pub fn update(
         &mut self,
         cfg: &ControllerConfig,
         wheel_mps: Option<f64>,
         lead: Option<LeadInput>,
         braking: bool,
+        decel_model_mps2: Option<f64>,
         dt: f64,
     ) -> Estimate {
         let prev = self.last;
@@ -293,7 +312,30 @@ impl Estimator {
             }
             (_, Some(v), _, _) => (v, SpeedSource::Wheels),
             (Some(_), None, Some(l), Some(vl)) => {
-                ((vl - l.v_rel_mps).clamp(-cut, cut), SpeedSource::Radar)
+                // The reading is `age_s` old: carried to this cycle by the
+                // deceleration the brake pressure gives, or else by that
+                // between the last two readings as read (the estimate's own
+                // would feed the correction back into itself and ring), or
+                // by the wheels' at the handover.
+                let read = vl - l.v_rel_mps;
+                let a = match decel_model_mps2 {
+                    Some(a) => a,
+                    None if self.v_radar_read_mps.is_finite() && dt > 0.0 => {
+                        (self.v_radar_read_mps - read) / dt
+                    }
+                    None => prev.decel_mps2,
+                };
+                let a = if a.is_finite() { a.max(0.0) } else { 0.0 };
+                // Braking slows a car to rest, never through it: a car that
+                // stands, braked, is not rolling back by what the pressure
+                // would decelerate it by.
+                let carried = if read > 0.0 {
+                    (read - a * reading_age_s(&l)).max(0.0)
+                } else {
+                    read
+                };
+                self.v_radar_read_mps = read;
+                (carried.clamp(-cut, cut), SpeedSource::Radar)
             }
             (Some(_), None, _, _) if prev.v_mps.is_finite() => {
                 let a = if prev.decel_mps2.is_finite() {
@@ -310,6 +352,9 @@ impl Estimator {
             }
             _ => (f64::NAN, SpeedSource::None),
         };
+        if e.v_source != SpeedSource::Radar {
+            self.v_radar_read_mps = f64::NAN;
+        }
         e.decel_mps2 = if prev.v_mps.is_finite() && e.v_mps.is_finite() && dt > 0.0 {
             (prev.v_mps - e.v_mps) / dt
         } else {
@@ -403,6 +448,15 @@ impl Estimator {
     }
 }
 
+/// A reading's age, bounded (0 when not known).
+fn reading_age_s(l: &LeadInput) -> f64 {
+    if l.age_s.is_finite() {
+        l.age_s.clamp(0.0, MAX_READING_AGE_S)
+    } else {
+        0.0
+    }
+}
+
 /// The wheel reading when it is a measurement (above the cut-off, or
 /// sensors that read down to rest).
 fn v_wheel_now(wheel_mps: Option<f64>, cut: f64) -> Option<f64> {
@@ -421,27 +475,63 @@ mod tests {
             dist_m: d,
             v_rel_mps: v_rel,
             wheel_mps: None,
+            age_s: 0.0,
         })
+    }
+
+    #[test]
+    fn a_radar_reading_is_carried_to_the_cycle_by_the_deceleration() {
+        let cfg = ControllerConfig::default();
+        let aged =
+            |d: f64, v_rel: f64, age_s: f64| lead(d, v_rel).map(|l| LeadInput { age_s, ..l });
+        let mut est = Estimator::new();
+        est.update(&cfg, Some(2.0), lead(20.0, -2.0), true, Some(1.0), DT);
+        // Below the cut-off, a reading 40 ms old while the pressure gives
+        // 1 m/s^2: the car is 0.04 m/s slower now than it read.
+        let e = est.update(&cfg, Some(0.0), aged(19.9, -0.6, 0.04), true, Some(1.0), DT);
+        assert_eq!(e.v_source, SpeedSource::Radar);
+        assert!((e.v_mps - 0.56).abs() < 1e-9, "{e:?}");
+        // Without a pressure, by the readings' own difference (0.6 - 0.5
+        // in 0.1 s): 1 m/s^2 again.
+        let e = est.update(&cfg, Some(0.0), aged(19.85, -0.5, 0.04), true, None, DT);
+        assert!((e.v_mps - 0.46).abs() < 1e-9, "{e:?}");
+        // An age beyond two radar periods is not believed to be that old.
+        let e = est.update(&cfg, Some(0.0), aged(19.8, -0.4, 5.0), true, Some(1.0), DT);
+        assert!((e.v_mps - (0.4 - MAX_READING_AGE_S)).abs() < 1e-9, "{e:?}");
+        // A braked car standing still is not carried through rest into
+        // rolling back (the pressure does not decelerate a standing car).
+        let e = est.update(
+            &cfg,
+            Some(0.0),
+            aged(19.8, -0.01, 0.05),
+            true,
+            Some(1.0),
+            DT,
+        );
+        assert_eq!(e.v_mps, 0.0, "{e:?}");
+        // Nor is a car rolling back made to roll faster.
+        let e = est.update(&cfg, Some(0.0), aged(19.8, 0.1, 0.05), true, Some(1.0), DT);
+        assert!((e.v_mps + 0.1).abs() < 1e-9, "{e:?}");
     }
 
     #[test]
     fn below_the_cut_off_the_radar_gives_the_speed() {
         let cfg = ControllerConfig::default();
         let mut est = Estimator::new();
-        let e = est.update(&cfg, Some(5.0), lead(20.0, -5.0), true, DT);
+        let e = est.update(&cfg, Some(5.0), lead(20.0, -5.0), true, None, DT);
         assert_eq!(e.v_source, SpeedSource::Wheels);
         assert!(e.lead_stopped && (e.lead_stop_m - 20.0).abs() < 1e-12);
         // The wheels read 0: the car still closes at 0.6 m/s.
-        let e = est.update(&cfg, Some(0.0), lead(19.5, -0.6), true, DT);
+        let e = est.update(&cfg, Some(0.0), lead(19.5, -0.6), true, None, DT);
         assert_eq!(e.v_source, SpeedSource::Radar);
         assert!((e.v_mps - 0.6).abs() < 1e-9, "{e:?}");
         // Rolling back: the gap opens.
-        let e = est.update(&cfg, Some(0.0), lead(19.55, 0.3), true, DT);
+        let e = est.update(&cfg, Some(0.0), lead(19.55, 0.3), true, None, DT);
         assert!((e.v_mps + 0.3).abs() < 1e-9, "{e:?}");
-        let e = est.update(&cfg, Some(0.0), lead(19.5, -0.6), true, DT);
+        let e = est.update(&cfg, Some(0.0), lead(19.5, -0.6), true, None, DT);
         assert!((e.v_mps - 0.6).abs() < 1e-9);
         // Radar lost too: odometry, never above the cut-off.
-        let e = est.update(&cfg, Some(0.0), None, true, DT);
+        let e = est.update(&cfg, Some(0.0), None, true, None, DT);
         assert_eq!(
             (e.v_source, e.gap_source),
             (SpeedSource::Odometry, GapSource::Odometry)
@@ -472,7 +562,7 @@ mod tests {
         let (mut fast_crossings, mut stops) = (0, 0);
         for _ in 0..6000 {
             let noise = 0.05 * ((0..12).map(|_| uniform()).sum::<f64>() - 6.0);
-            let e = est.update(&cfg, Some(15.0), lead(30.0, noise), false, DT);
+            let e = est.update(&cfg, Some(15.0), lead(30.0, noise), false, None, DT);
             fast_crossings += usize::from(e.a_lead_mps2 >= cfg.lead_decel_min_mps2);
             stops += usize::from(e.lead_stop_m.is_finite());
         }
@@ -494,6 +584,7 @@ mod tests {
                 Some(15.0),
                 lead(30.0, v_lead - 15.0 + noise),
                 false,
+                None,
                 DT,
             );
             if e.lead_stop_m.is_finite() {
@@ -514,7 +605,7 @@ mod tests {
         for _ in 0..15 {
             v_lead = f64::max(v_lead - 4.0 * DT, 0.0);
             d += (v_lead - 15.0) * DT;
-            e = est.update(&cfg, Some(15.0), lead(d, v_lead - 15.0), false, DT);
+            e = est.update(&cfg, Some(15.0), lead(d, v_lead - 15.0), false, None, DT);
         }
         assert!((e.a_lead_mps2 - 4.0).abs() < 0.3, "{e:?}");
         let truth = d + v_lead * v_lead / 8.0;
@@ -526,7 +617,7 @@ mod tests {
         // A lead at constant speed is not stopping.
         let mut est = Estimator::new();
         for _ in 0..10 {
-            e = est.update(&cfg, Some(15.0), lead(30.0, 0.0), false, DT);
+            e = est.update(&cfg, Some(15.0), lead(30.0, 0.0), false, None, DT);
         }
         assert!(e.lead_stop_m.is_infinite() && !e.lead_stopped);
     }
@@ -549,8 +640,9 @@ mod tests {
                     dist_m: 30.0,
                     v_rel_mps: 10.0 - v(t_radar),
                     wheel_mps: paired.then_some(v(t_radar)),
+                    age_s: 0.0,
                 };
-                let e = est.update(&cfg, Some(v(t)), Some(reading), false, DT);
+                let e = est.update(&cfg, Some(v(t)), Some(reading), false, None, DT);
                 if k >= 6 {
                     worst = worst.max(e.a_lead_mps2.abs());
                 }
@@ -568,21 +660,21 @@ mod tests {
     fn radar_jumps_are_checked_against_odometry() {
         let cfg = ControllerConfig::default();
         let mut est = Estimator::new();
-        est.update(&cfg, Some(5.0), lead(20.0, -5.0), true, DT);
+        est.update(&cfg, Some(5.0), lead(20.0, -5.0), true, None, DT);
         // 15 m further: not believed while braking, odometry goes on.
-        let e = est.update(&cfg, Some(5.0), lead(34.5, -5.0), true, DT);
+        let e = est.update(&cfg, Some(5.0), lead(34.5, -5.0), true, None, DT);
         assert!(e.radar_rejected && e.gap_source == GapSource::Odometry);
         assert!((e.gap_m - 19.5).abs() < 1e-9);
         // Consistent readings are blended with the reckoning.
-        let e = est.update(&cfg, Some(5.0), lead(19.1, -5.0), true, DT);
+        let e = est.update(&cfg, Some(5.0), lead(19.1, -5.0), true, None, DT);
         assert!((e.gap_m - (19.0 + GAP_GAIN * 0.1)).abs() < 1e-9, "{e:?}");
         // 10 m closer: believed once it has persisted radar_confirm_s.
         let mut est = Estimator::new();
-        est.update(&cfg, Some(5.0), lead(20.0, -5.0), true, DT);
+        est.update(&cfg, Some(5.0), lead(20.0, -5.0), true, None, DT);
         let mut d = 9.5;
         let mut n = 0;
         loop {
-            let e = est.update(&cfg, Some(5.0), lead(d, -5.0), true, DT);
+            let e = est.update(&cfg, Some(5.0), lead(d, -5.0), true, None, DT);
             if e.gap_source == GapSource::Radar {
                 assert!((e.gap_m - d).abs() < 1e-12);
                 break;

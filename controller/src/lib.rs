@@ -34,7 +34,7 @@
 //! let v = 30.0 / 3.6;
 //! let at = |dist_m| Inputs {
 //!     wheel_speeds_mps: Some([v; 4]),
-//!     lead: Some(LeadInput { valid: true, dist_m, v_rel_mps: -v, wheel_mps: None }),
+//!     lead: Some(LeadInput { valid: true, dist_m, v_rel_mps: -v, wheel_mps: None, age_s: 0.0 }),
 //!     driver,
 //!     ..Default::default()
 //! };

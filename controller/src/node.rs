@@ -432,6 +432,7 @@ impl ControlNode {
                 dist_m: l.distance_m(),
                 v_rel_mps: l.rel_speed_mps(),
                 wheel_mps: self.lead_wheel_mps,
+                age_s: lead_age as f64 * 1e-9,
             }),
             driver: driver.map(|d| DriverInputs {
                 armed: d.arm_switch(),

@@ -53,6 +53,10 @@ pub struct LeadInput {
     /// The mean wheel speed current when this reading was received, m/s
     /// (`None`: this cycle's wheel speeds are taken instead).
     pub wheel_mps: Option<f64>,
+    /// How long before this cycle the reading was received, s (0 when not
+    /// known): the radar reports every 50 ms, so a speed taken from it is
+    /// that much older than the cycle (see [`crate::estimate`]).
+    pub age_s: f64,
 }
 
 /// The driver's controls.
@@ -392,7 +396,10 @@ impl Controller {
             ok.then_some(p * 1e-6)
         });
         let braking_now = matches!(self.state, CtrlState::Braking | CtrlState::Holding);
-        let est = self.est.update(&self.cfg, v_meas, lead, braking_now, dt);
+        let decel_model = pressure_mpa.map(|p| self.brake.decel_at_mpa(p));
+        let est = self
+            .est
+            .update(&self.cfg, v_meas, lead, braking_now, decel_model, dt);
         self.observe_brake(&est, pressure_mpa);
         if est.v_mps.is_finite() {
             self.s_trav_m += est.v_mps * dt;
@@ -948,6 +955,7 @@ mod tests {
                 dist_m: dist,
                 v_rel_mps: -v,
                 wheel_mps: None,
+                age_s: 0.0,
             }),
             driver: Some(DriverInputs {
                 armed: true,
@@ -983,6 +991,7 @@ mod tests {
             dist_m: 40.0,
             v_rel_mps: -1.0,
             wheel_mps: None,
+            age_s: 0.0,
         });
         assert_eq!(c.step(&i, DT).state, CtrlState::Armed);
         // In range but not tracked: keep waiting.
@@ -991,6 +1000,7 @@ mod tests {
             dist_m: 40.0,
             v_rel_mps: -V0,
             wheel_mps: None,
+            age_s: 0.0,
         });
         assert_eq!(c.step(&i, DT).state, CtrlState::Armed);
         let o = c.step(&inputs(V0, 43.0), DT);
@@ -1376,6 +1386,7 @@ mod tests {
                 dist_m: lead_x - x,
                 v_rel_mps: -v,
                 wheel_mps: None,
+                age_s: 0.0,
             });
             let o = c.step(
                 &Inputs {
@@ -1544,6 +1555,7 @@ mod tests {
                 dist_m: x_lead - x,
                 v_rel_mps: v_lead - v,
                 wheel_mps: None,
+                age_s: 0.0,
             });
             let o = c.step(&i, DT);
             if o.state == CtrlState::Braking {
@@ -1747,7 +1759,7 @@ mod tests {
             for (w, l, d, dt) in steps {
                 let inp = Inputs {
                     wheel_speeds_mps: w,
-                    lead: l.map(|(valid, dist_m, v_rel_mps)| LeadInput { valid, dist_m, v_rel_mps, wheel_mps: None }),
+                    lead: l.map(|(valid, dist_m, v_rel_mps)| LeadInput { valid, dist_m, v_rel_mps, wheel_mps: None, age_s: 0.0 }),
                     driver: d.map(|(armed, brake_pedal, accel_pedal_pct)| DriverInputs { armed, brake_pedal, accel_pedal_pct }),
                     brake_pressure_pa: None,
                     io_fault: None,

@@ -35,6 +35,7 @@ fn trial(c: &mut Controller) -> Trial {
                 dist_m: 43.0 - pos,
                 v_rel_mps: -v,
                 wheel_mps: None,
+                age_s: 0.0,
             }),
             driver: Some(DriverInputs {
                 armed: true,

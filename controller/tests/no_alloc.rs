@@ -48,6 +48,7 @@ fn inputs(v: f64, dist: f64) -> Inputs {
             dist_m: dist,
             v_rel_mps: -v,
             wheel_mps: None,
+            age_s: 0.0,
         }),
         driver: Some(DriverInputs {
             armed: true,

@@ -440,7 +440,7 @@ fn replay_refuses_to_write_over_the_log_it_replays() {
 /// tests/fixtures/make-replay-fixture: it must still replay byte for byte.
 #[test]
 fn a_log_recorded_before_the_restructuring_replays_byte_for_byte() {
-    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/step2-c82f441.mcap");
+    let fixture = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/step2.mcap");
     replays_exactly(std::slice::from_ref(&fixture), 150);
     let rec = Recording::from_files(&[LogFile::read_path(&fixture).unwrap()]).unwrap();
     assert_eq!(replay(&rec, &WhatIf::default(), |_| {}), None);

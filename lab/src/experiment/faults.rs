@@ -369,6 +369,7 @@ pub fn bad_inputs(w1: Network) -> Vec<InputRow> {
             dist_m: dist,
             v_rel_mps: -v,
             wheel_mps: None,
+            age_s: 0.0,
         }),
         driver: Some(DriverInputs {
             armed: true,
@@ -386,6 +387,7 @@ pub fn bad_inputs(w1: Network) -> Vec<InputRow> {
                 dist_m,
                 v_rel_mps,
                 wheel_mps: None,
+                age_s: 0.0,
             });
         })
     };
