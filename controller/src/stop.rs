@@ -93,8 +93,16 @@ impl Terminal {
             (i_prev_a + cfg.hold_step_a).max(hold)
         } else if est.v_mps <= 2.0 * cfg.v_stopped_mps {
             // At rest, with a band above it so that the radar's noise on a
-            // car standing still does not let the brake off.
-            i_prev_a.max(hold)
+            // car standing still does not let the brake off. The car may
+            // still be rolling its last centimetres in the band: there the
+            // hold current is approached in steps of `hold_step_a`, not at
+            // once (a step of 0.15 A was a 5 m/s^3 jolt as the car came to
+            // rest); at `v_stopped_mps` and below it is applied.
+            if est.v_mps > cfg.v_stopped_mps {
+                i_prev_a.max(hold.min(i_prev_a + cfg.hold_step_a))
+            } else {
+                i_prev_a.max(hold)
+            }
         } else if r_m > 0.0 {
             model.current_for_falling(0.0)
         } else {
@@ -179,6 +187,16 @@ mod tests {
         assert!(Terminal::limit(&cfg, &m, &e, 0.1, 0.0, 0.7, true).i_a == 0.7);
         let hold = Terminal::hold_current(&cfg, &m, 0.0);
         assert!(Terminal::limit(&cfg, &m, &e, 0.1, 0.0, 0.0, true).i_a == hold);
+        // Still rolling its last centimetres, in the band above rest: the
+        // hold current approached a step at a time, not at once.
+        let e = est(1.5 * cfg.v_stopped_mps, SpeedSource::Radar, 3.05);
+        let o = Terminal::limit(&cfg, &m, &e, 0.05, 0.0, hold - 0.15, false);
+        assert!(
+            (o.i_a - (hold - 0.15 + cfg.hold_step_a)).abs() < 1e-12,
+            "{o:?}"
+        );
+        let o = Terminal::limit(&cfg, &m, &e, 0.05, 0.0, hold - 0.05, false);
+        assert!((o.i_a - hold).abs() < 1e-12, "{o:?}");
         // Rolling back: more each cycle.
         let e = est(-0.2, SpeedSource::Radar, 3.2);
         let o = Terminal::limit(&cfg, &m, &e, 0.1, 0.0, 1.0, true);
