@@ -139,3 +139,33 @@ fn a_reduced_sweep_has_no_collision_and_no_roll_away() {
     let on = stats.iter().find(|s| s.hold).unwrap();
     assert!(on.feasible > 30, "{} feasible points", on.feasible);
 }
+
+/// What a stop behind a braking lead needs: the minimum-jerk stop from the
+/// earliest reaction to the target, its 1 s jerk no more than its own peak
+/// (12 v0 / T^2 at its start, where the deceleration rises from 0) and not
+/// far below it; none behind a standing lead.
+#[test]
+fn the_jerk_a_stop_behind_a_braking_lead_needs() {
+    let base = vplant::Scenario::builtin("step2").unwrap();
+    let mut p = experiment::sweep_points(1, 3)[0];
+    p.lead_decel_mps2 = None;
+    assert_eq!(
+        experiment::needed_jerk_mps3(&experiment::sweep_scenario(&base, &p)),
+        None
+    );
+    for decel in [1.0, 3.0, 5.0] {
+        p.lead_decel_mps2 = Some(decel);
+        let sc = experiment::sweep_scenario(&base, &p);
+        let needed = experiment::needed_jerk_mps3(&sc).expect("a braking lead");
+        let v0 = sc.vehicle.v0_kph / 3.6;
+        let t_react = sc.lead.brake_at_s + experiment::LEAD_REACTION_S;
+        let lead_rest = sc.lead.distance_m + v0 * sc.lead.brake_at_s + v0 * v0 / (2.0 * decel);
+        let l = lead_rest - sc.controller.stop_gap_m - v0 * t_react;
+        let t = 2.5 * l / v0;
+        let peak = 12.0 * v0 / (t * t);
+        assert!(
+            needed <= peak + 1e-9 && needed > 0.5 * peak,
+            "{decel}: {needed} against {peak}"
+        );
+    }
+}

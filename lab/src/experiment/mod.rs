@@ -614,6 +614,13 @@ pub struct SweepMetrics {
     /// Peak jerk of the minimum-jerk pattern as first planned,
     /// `1.5 A_max^2 / V_in`, m/s^3.
     pub pattern_jerk_mps3: f64,
+    /// Behind a braking lead, what the stop itself needs: the peak 1 s
+    /// jerk (as `jerk_1s_peak_mps3`) of the minimum-jerk stop from the
+    /// earliest moment anything could react (`LEAD_REACTION_S` after the
+    /// lead begins to brake, the car still at its speed) to the target,
+    /// with where the lead comes to rest known exactly then; m/s^3. None
+    /// behind a standing lead (the pattern is that stop).
+    pub needed_jerk_mps3: Option<f64>,
     /// Peak deceleration averaged over 2 s, m/s^2.
     pub decel_2s_peak_mps2: f64,
     /// How far the car moved after first coming to rest, m.
@@ -776,6 +783,27 @@ pub fn sweep_scenario(base: &Scenario, p: &SweepPoint) -> Scenario {
     sc
 }
 
+/// [`SweepMetrics::needed_jerk_mps3`] of a scenario (None behind a
+/// standing lead, or when no such stop exists).
+pub fn needed_jerk_mps3(sc: &Scenario) -> Option<f64> {
+    if sc.lead.v_kph <= 0.0 {
+        return None;
+    }
+    let v0 = sc.vehicle.v0_kph / 3.6;
+    let t_react = sc.lead.brake_at_s + LEAD_REACTION_S;
+    let seg = controller::segment::Segment::new(v0, 0.0, target_x_m(sc) - v0 * t_react)?;
+    // The deceleration on the metric's 10 ms grid, 0 while still cruising
+    // (1 s before the stop begins), against its value 1 s earlier, while
+    // moving faster than 0.1 m/s.
+    let steps = (seg.duration_s() / 0.01).ceil() as usize;
+    let g = |k: usize| seg.at(k as f64 * 0.01).a_mps2;
+    let peak = (0..=steps)
+        .filter(|&k| seg.at(k as f64 * 0.01).v_mps > 0.1)
+        .map(|k| (g(k) - if k >= 100 { g(k - 100) } else { 0.0 }).abs())
+        .fold(0.0, f64::max);
+    Some(peak)
+}
+
 /// Watches a sweep run for its metrics.
 struct SweepObserver {
     acc_sum: f64,
@@ -804,6 +832,7 @@ impl SweepObserver {
                 min_gap_m: f64::INFINITY,
                 jerk_1s_peak_mps3: 0.0,
                 pattern_jerk_mps3: f64::NAN,
+                needed_jerk_mps3: None,
                 decel_2s_peak_mps2: 0.0,
                 rolled_after_stop_m: 0.0,
                 stopped: false,
@@ -897,6 +926,7 @@ pub fn sweep(
             m.stopped = s.stopped;
             m.peak_jerk_mps3 = s.peak_jerk_mps3;
             m.learning_updates = s.learning_updates;
+            m.needed_jerk_mps3 = needed_jerk_mps3(&sc);
             SweepResult {
                 point,
                 law,

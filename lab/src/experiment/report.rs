@@ -705,6 +705,35 @@ fn md_differences(md: &mut String) {
     );
 }
 
+/// The jerk beyond the pattern's, behind standing and braking leads apart,
+/// and behind braking leads against what the stop itself needs.
+fn md_jerk_by_lead(md: &mut String, stats: &[SweepStats]) {
+    let _ = writeln!(
+        md,
+        "## The jerk behind standing and behind braking leads (hold on)\n\n\
+         Behind a braking lead the pattern as first planned is not the stop that has to be made: the lead's stop point comes \
+         closer as it brakes. *What the stop needs* is the peak 1 s jerk of the minimum-jerk stop from the earliest moment \
+         anything could react (0.5 s after the lead begins to brake, the car still at its speed) to the target, as if where \
+         the lead comes to rest were known exactly then (`needed_jerk_mps3` in summary.json): the paper's smoothest stop, \
+         begun as early as any controller could begin it. All figures m/s³, p50 / p95 / max over the feasible points.\n\n\
+         | law | standing: beyond the pattern | braking: beyond the pattern | braking: what the stop needs beyond the pattern | \
+         braking: beyond the larger of the two |\n|---|---|---|---|---|"
+    );
+    let t = |q: (f64, f64, f64)| format!("{:.2} / {:.2} / {:.2}", q.0, q.1, q.2);
+    for s in stats.iter().filter(|s| s.hold) {
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {} | {} |",
+            s.law,
+            t(s.jerk_beyond_pattern_standing_mps3),
+            t(s.jerk_beyond_pattern_braking_mps3),
+            t(s.needed_beyond_pattern_braking_mps3),
+            t(s.jerk_beyond_needed_braking_mps3)
+        );
+    }
+    let _ = writeln!(md);
+}
+
 /// The sweep's figures for one law and one hold setting.
 #[derive(Debug, Clone, Serialize)]
 pub struct SweepStats {
@@ -728,6 +757,17 @@ pub struct SweepStats {
     pub overshoot_m: (f64, f64, f64),
     /// jerk_1s_peak - pattern_jerk, p50, p95, max over the feasible runs, m/s^3.
     pub jerk_beyond_pattern_mps3: (f64, f64, f64),
+    /// The same behind standing leads only.
+    pub jerk_beyond_pattern_standing_mps3: (f64, f64, f64),
+    /// The same behind braking leads only.
+    pub jerk_beyond_pattern_braking_mps3: (f64, f64, f64),
+    /// Behind braking leads, what the stop itself needs beyond the
+    /// pattern's jerk: needed_jerk - pattern_jerk (see
+    /// [`super::SweepMetrics::needed_jerk_mps3`]), m/s^3.
+    pub needed_beyond_pattern_braking_mps3: (f64, f64, f64),
+    /// Behind braking leads, the jerk beyond the larger of the pattern's and
+    /// what the stop needs: jerk_1s_peak - max(pattern_jerk, needed_jerk).
+    pub jerk_beyond_needed_braking_mps3: (f64, f64, f64),
     /// decel_2s_peak p50, p95, max over the feasible runs, m/s^2.
     pub decel_2s_peak_mps2: (f64, f64, f64),
     /// Peak jerk of 10 ms averages (the command's steps show here, not in
@@ -748,6 +788,8 @@ pub fn sweep_stats(results: &[SweepResult], laws: &[Law]) -> Vec<SweepStats> {
                 .collect();
             let fe: Vec<&&SweepResult> = rs.iter().filter(|r| r.point.feasible).collect();
             let q = |f: &dyn Fn(&SweepResult) -> f64| quantiles(fe.iter().map(|r| f(r)).collect());
+            let beyond =
+                |r: &SweepResult| r.metrics.jerk_1s_peak_mps3 - r.metrics.pattern_jerk_mps3;
             out.push(SweepStats {
                 law: l.name().into(),
                 hold,
@@ -761,8 +803,24 @@ pub fn sweep_stats(results: &[SweepResult], laws: &[Law]) -> Vec<SweepStats> {
                     .fold(0.0, f64::max),
                 stop_error_abs_m: q(&|r| r.metrics.stop_error_m.abs()),
                 overshoot_m: q(&|r| (-r.metrics.stop_error_m).max(0.0)),
-                jerk_beyond_pattern_mps3: q(&|r| {
-                    r.metrics.jerk_1s_peak_mps3 - r.metrics.pattern_jerk_mps3
+                jerk_beyond_pattern_mps3: q(&beyond),
+                jerk_beyond_pattern_standing_mps3: q(&|r| match r.metrics.needed_jerk_mps3 {
+                    None => beyond(r),
+                    Some(_) => f64::NAN,
+                }),
+                jerk_beyond_pattern_braking_mps3: q(&|r| match r.metrics.needed_jerk_mps3 {
+                    Some(_) => beyond(r),
+                    None => f64::NAN,
+                }),
+                needed_beyond_pattern_braking_mps3: q(&|r| {
+                    r.metrics
+                        .needed_jerk_mps3
+                        .map_or(f64::NAN, |n| n - r.metrics.pattern_jerk_mps3)
+                }),
+                jerk_beyond_needed_braking_mps3: q(&|r| {
+                    r.metrics.needed_jerk_mps3.map_or(f64::NAN, |n| {
+                        r.metrics.jerk_1s_peak_mps3 - n.max(r.metrics.pattern_jerk_mps3)
+                    })
                 }),
                 decel_2s_peak_mps2: q(&|r| r.metrics.decel_2s_peak_mps2),
                 peak_jerk_10ms_mps3: q(&|r| r.metrics.peak_jerk_mps3),
@@ -960,6 +1018,7 @@ pub fn write_sweep(
          against the pattern's own 1.5 A_max^2 / V_in as first planned; the 10 ms peak jerk is the largest rate of change of \
          those 10 ms averages themselves, where the steps of the command show; the 2 s deceleration is ISO 15622's average over 2 s.\n"
     );
+    md_jerk_by_lead(&mut md, &stats);
     for (name, cap) in [
         ("fig_sweep_stop_error", "Distribution of |stop error|"),
         (
