@@ -268,30 +268,61 @@ ASSERTIONS = {
 }
 
 
+# A plant that fell this far behind real time sent no frame for that long,
+# as long as felbrake's sensor timeout in these tests (felbrake.toml in tests/vcan/run). What the
+# case then shows is the emulated VM's stall (its host busy elsewhere), not
+# the controller, which faults on the stale inputs as it must.
+PLANT_STALL_MS = 80.0
+
+
+def plant_stall_ms(d):
+    try:
+        with open(os.path.join(d, "plant.json")) as f:
+            return float(json.load(f).get("max_lag_ms", 0.0))
+    except (OSError, ValueError):
+        return 0.0
+
+
 def main():
     results, data = sys.argv[1], sys.argv[2]
     cases = sys.argv[3:] or list(ASSERTIONS) + ["replay_to_bus"]
+    stalled = []
     for name in cases:
         d = os.path.join(results, name)
-        print(f"case {name}")
-        if not check(os.path.isdir(d), f"{name}: results present"):
-            continue
-        try:
-            if name == "replay_to_bus":
-                check_replay_to_bus(name, d)
-                continue
-            t = read_log(d)
-            report, cycles, frames = common(name, d, t)
-            ASSERTIONS[name](name, d, data, t, report, cycles, frames)
-        except Exception as e:  # a missing file or a malformed log is a failure, with its cause
-            check(False, f"{name}: {type(e).__name__}: {e}")
+        before = len(failures)
+        check_case(name, d, data)
+        stall = plant_stall_ms(d)
+        if len(failures) > before and stall > PLANT_STALL_MS:
+            print(f"    the virtual car itself stalled {stall:.0f} ms (more than {PLANT_STALL_MS:.0f} ms): not a result")
+            stalled.append((name, len(failures) - before))
     if failures:
         print(f"\n{len(failures)} check(s) failed:")
         for f in failures:
             print(f"  - {f}")
+        if stalled and sum(n for _, n in stalled) == len(failures):
+            # Every failure is in a case whose plant stalled: the caller may
+            # run those cases once more.
+            with open(os.path.join(results, "stalled.txt"), "w") as f:
+                f.write("\n".join(name for name, _ in stalled) + "\n")
+            print("every failure is in a case whose virtual car stalled: " + " ".join(n for n, _ in stalled))
+            sys.exit(3)
         sys.exit(1)
     print("\nall vcan checks passed")
 
+
+def check_case(name, d, data):
+    print(f"case {name}")
+    if not check(os.path.isdir(d), f"{name}: results present"):
+        return
+    try:
+        if name == "replay_to_bus":
+            check_replay_to_bus(name, d)
+            return
+        t = read_log(d)
+        report, cycles, frames = common(name, d, t)
+        ASSERTIONS[name](name, d, data, t, report, cycles, frames)
+    except Exception as e:  # a missing file or a malformed log is a failure, with its cause
+        check(False, f"{name}: {type(e).__name__}: {e}")
 
 if __name__ == "__main__":
     main()

@@ -66,6 +66,12 @@ struct PlantSummary {
     frames_sent: u64,
     send_errors: u64,
     receive_errors: u64,
+    /// How far the plant fell behind real time at worst when it woke, ms:
+    /// its own stall (an emulated VM's host busy elsewhere shows here), in
+    /// which it sent no frame.
+    max_lag_ms: f64,
+    /// The car's time when it was, s.
+    max_lag_at_s: f64,
 }
 
 fn load_scenario(s: &str) -> Result<Scenario> {
@@ -120,6 +126,8 @@ async fn main() -> Result<()> {
     let mut outbox = Vec::with_capacity(8);
     let (mut sent, mut send_errors, mut receive_errors) = (0u64, 0u64, 0u64);
     let mut braked = false;
+    let mut max_lag_ns = 0u64;
+    let mut max_lag_at_s = 0.0;
     let mut sigterm = signal(SignalKind::terminate())?;
     let mut tick = tokio::time::interval(Duration::from_nanos(ecu.step_ns()));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
@@ -132,6 +140,13 @@ async fn main() -> Result<()> {
             _ = tick.tick() => {
                 // Keep the plant on real time, catching up after a late tick.
                 let target = start.elapsed().as_nanos() as u64;
+                // From the first step on: the wait for the first tick is
+                // start-up, before any frame is due.
+                let lag = target.saturating_sub(ecu.t_ns());
+                if ecu.t_ns() > 0 && lag > max_lag_ns {
+                    max_lag_ns = lag;
+                    max_lag_at_s = ecu.truth().t_s;
+                }
                 let mut steps = 0;
                 while ecu.t_ns() + ecu.step_ns() <= target && steps < 200 {
                     ecu.step(|f| outbox.push(f));
@@ -200,6 +215,8 @@ async fn main() -> Result<()> {
         frames_sent: sent,
         send_errors,
         receive_errors,
+        max_lag_ms: max_lag_ns as f64 * 1e-6,
+        max_lag_at_s,
     };
     println!(
         "vplant: {} after {:.2} s: {} at {:.3} m/s; gap {:.2} m for a target of {:.2} m (error {:+.2} m); \
