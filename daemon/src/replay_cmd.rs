@@ -497,8 +497,9 @@ impl ReplayWriter {
     }
 }
 
-/// Frames the reader may decode ahead of the sender: about a second of a
-/// busy bus, so that its work comes in small pieces between frames.
+/// Frames the reader may decode ahead of the sender: about a second of
+/// felbrake's own traffic (some 60 ms of a saturated 500 kbit/s bus), so
+/// that its work comes in small pieces between frames.
 const TO_BUS_QUEUE_FRAMES: usize = 256;
 
 /// Plays the logged received frames onto `iface` at their logged timing,
