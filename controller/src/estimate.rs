@@ -325,7 +325,7 @@ impl Estimator {
                     }
                     None => prev.decel_mps2,
                 };
-                let a = if a.is_finite() { a.max(0.0) } else { 0.0 };
+                let a = slowing_mps2(a);
                 // Braking slows a car to rest, never through it: a car that
                 // stands, braked, is not rolling back by what the pressure
                 // would decelerate it by.
@@ -338,11 +338,7 @@ impl Estimator {
                 (carried.clamp(-cut, cut), SpeedSource::Radar)
             }
             (Some(_), None, _, _) if prev.v_mps.is_finite() => {
-                let a = if prev.decel_mps2.is_finite() {
-                    prev.decel_mps2.max(0.0)
-                } else {
-                    0.0
-                };
+                let a = slowing_mps2(prev.decel_mps2);
                 let v = if prev.v_mps >= 0.0 {
                     (prev.v_mps - a * dt).clamp(0.0, cut)
                 } else {
@@ -445,6 +441,16 @@ impl Estimator {
         };
         self.last = e;
         e
+    }
+}
+
+/// A deceleration to carry a speed forward by: slowing only, 0 when not
+/// known.
+fn slowing_mps2(decel_mps2: f64) -> f64 {
+    if decel_mps2.is_finite() {
+        decel_mps2.max(0.0)
+    } else {
+        0.0
     }
 }
 
