@@ -65,13 +65,16 @@ pub fn set_fifo(priority: u8) -> Result<(), RtError> {
     )
     .map_err(|e| RtError::Fifo {
         priority,
-        reason: match e {
-            thread_priority::Error::OS(errno) => {
-                std::io::Error::from_raw_os_error(errno).to_string()
-            }
-            other => other.to_string(),
-        },
+        reason: reason(e),
     })
+}
+
+/// What the system said, as its error message rather than a bare errno.
+fn reason(e: thread_priority::Error) -> String {
+    match e {
+        thread_priority::Error::OS(errno) => std::io::Error::from_raw_os_error(errno).to_string(),
+        other => other.to_string(),
+    }
 }
 
 /// Puts the calling thread under SCHED_OTHER at nice 19: work that must
@@ -83,7 +86,7 @@ pub fn set_background() -> Result<(), RtError> {
         ThreadPriority::Min,
         ThreadSchedulePolicy::Normal(NormalThreadSchedulePolicy::Other),
     )
-    .map_err(|e| RtError::Background(e.to_string()))
+    .map_err(|e| RtError::Background(reason(e)))
 }
 
 /// Whether this process may run on `cpu` (its affinity mask, which also
