@@ -52,7 +52,11 @@
 //! (`w_max G_d`). The residual term closes at about `k_x` = 0.5 /s.
 //!
 //! `A_max` is capped to a share of the brake's capacity as observed
-//! ([`crate::brake_model`]); where the stop needs more than the comfort
+//! ([`crate::brake_model`]), and while still in T0 the pattern is planned
+//! again (as for a moved stop point) once the model finds the brake weaker
+//! than the plan's `A_max` allows: a stop planned beyond the brake's
+//! share was otherwise taken over by the safety floor halfway through,
+//! a jerk of its own; where the stop needs more than the comfort
 //! limit allows, the plan is the firmest the limit allows and the safety
 //! floor ([`crate::floor`]) brakes harder than the plan.
 

@@ -75,6 +75,11 @@ pub struct DriverInputs {
 /// releases at most 0.3 A below the feedforward for it.
 const V_SCALE_SLACK_MPS: f64 = 0.3;
 
+/// How far the plan's `A_max` may exceed the brake's capacity share, as
+/// the brake model comes to know it, before the pattern is planned again
+/// while still in T0.
+const OVER_CAPACITY: f64 = 1.05;
+
 /// The most jerk the safety floor rises with when the brake is not near
 /// its capacity, m/s^3 (ISO 15622's limit, 2.5 m/s^3 averaged over 1 s).
 const FLOOR_JERK_MPS3: f64 = 2.5;
@@ -679,8 +684,16 @@ impl Controller {
             && r.is_finite()
         {
             let moved = plan.stop_point_moved_m(self.s_trav_m, r);
-            if moved.abs() > self.cfg.replan_tol_m
-                && let Ok(new) = plan.replanned(&self.cfg, moved, out.gap.capacity_mps2)
+            let cap = out.gap.capacity_mps2;
+            let over_capacity = cap.is_finite()
+                && plan.pattern.a_max_mps2() > OVER_CAPACITY * self.cfg.a_capacity_share * cap;
+            let moved_on = moved.abs() > self.cfg.replan_tol_m;
+            // Over the capacity share, taken only when it lowers A_max: a
+            // stop too close for less keeps its plan rather than being
+            // made again every cycle.
+            if (moved_on || over_capacity)
+                && let Ok(new) = plan.replanned(&self.cfg, moved, cap)
+                && (moved_on || new.pattern.a_max_mps2() < plan.pattern.a_max_mps2())
             {
                 self.plan = Some(new);
             }
@@ -757,9 +770,29 @@ impl Controller {
         // errors itself and a ratchet cannot chase the car down through
         // the loop's own lag; above two cut-offs only, where the speed is
         // the wheels' and `V_d` far from 0.
+        //
+        // No slack while the brake cannot act on the error at all: the
+        // brake released (the last command at or below the actuator's
+        // threshold) and the pattern, before its peak, asking no more
+        // deceleration than the car coasts with (`G_d <= c`: the paper's
+        // constant-speed period T0 and the start of its ramp, with the
+        // clutch out or uphill). The feedback has no authority there, so a
+        // slack only stores the speed the car coasted off as an error,
+        // `K_p` times it held against the feedforward: the brake came on
+        // late and then had to catch up with a pattern already steep
+        // (0.37 m/s^3 beyond the pattern's own on a nominal car). The
+        // loop's lag cannot make it chase: nothing is applied to lag.
         let cut = self.cfg.v_sensor_min_mps;
         if gap_mode && p.v_mps > 2.0 * cut && est.v_mps.is_finite() && est.v_mps >= 0.0 {
-            self.v_scale = self.v_scale.min((est.v_mps + V_SCALE_SLACK_MPS) / p.v_mps);
+            let k2 = self.v_scale * self.v_scale;
+            let released = self.i_prev_a <= self.cfg.brake.i_threshold_a;
+            let onset = a_ff >= p.a_mps2;
+            let slack = if released && onset && c > 0.0 && k2 * a_ff <= c {
+                0.0
+            } else {
+                V_SCALE_SLACK_MPS
+            };
+            self.v_scale = self.v_scale.min((est.v_mps + slack) / p.v_mps);
         }
         if gap_mode {
             let k = self.v_scale;

@@ -169,3 +169,44 @@ fn the_jerk_a_stop_behind_a_braking_lead_needs() {
         );
     }
 }
+
+/// Behind a standing lead the stop adds little jerk to the pattern's own
+/// where the brake cannot help at the start (the clutch out: the car
+/// coasts off speed through T0) and where the brake turns out weaker than
+/// the plan assumed (downhill, heavy, worn pads: the brake model learns it
+/// while T0 still lasts). Before the pattern was scaled to the coasting car
+/// without a slack, the first added 0.37 m/s^3; before a plan beyond the
+/// brake's capacity share was made again in T0, the second 0.77 (the
+/// safety floor took over on the way).
+#[test]
+fn coasting_and_a_weak_brake_in_t0_add_little_jerk() {
+    let base = vplant::Scenario::builtin("step2").unwrap();
+    let point =
+        |grade_pct, added_mass_kg, pad_mu_scale, tyre_mu, v0_kph, a_max_g| experiment::SweepPoint {
+            grade_pct,
+            added_mass_kg,
+            pad_mu_scale,
+            tyre_mu,
+            v0_kph,
+            a_max_g,
+            torque_held: false,
+            lead_decel_mps2: None,
+            feasible: true,
+        };
+    let pts = [
+        point(0.0, 0.0, 1.0, 0.8, 30.0, 0.2),
+        point(-5.6, 345.0, 0.78, 0.97, 41.0, 0.271),
+    ];
+    let w = experiment::shipped_weights().unwrap();
+    let res = experiment::sweep(&base, &pts, &[Law::Fel], w, || {});
+    for x in res.iter().filter(|x| x.hold) {
+        let m = &x.metrics;
+        let beyond = m.jerk_1s_peak_mps3 - m.pattern_jerk_mps3;
+        assert!(
+            beyond < 0.2,
+            "{:?}: {beyond:.2} m/s^3 beyond the pattern's",
+            x.point
+        );
+        assert!(m.stop_error_m.abs() < 0.05, "{:?}: {m:?}", x.point);
+    }
+}
