@@ -76,7 +76,8 @@ pub struct FloorInput {
     pub i_law_a: f64,
     /// The plan's `A_max`, m/s^2.
     pub a_plan_mps2: f64,
-    /// The plan was raised above the comfort limit behind a braking lead.
+    /// Behind a lead still braking, no plan within the limits stops short
+    /// of the point (the plan is `short`): an emergency stop.
     pub emergency: bool,
     /// The floor was engaged last cycle (the engagement's hysteresis).
     pub was_active: bool,
@@ -125,11 +126,17 @@ pub fn floor(cfg: &ControllerConfig, model: &BrakeModel, inp: &FloorInput) -> Fl
     // Engaged earlier when the brake turns out weaker than the plan
     // assumed: the plan's A_max or the capacity share, whichever is less.
     let capacity = model.capacity_mps2(cfg.i_max_a);
-    // A plan raised above the comfort limit behind a lead that is still
-    // braking is an emergency stop: the floor watches it against half the
-    // comfort limit rather than the raised A_max, so that its constant
-    // deceleration (the least peak that stops at the point) takes over
-    // from the raised pattern's slow onset.
+    // An emergency stop (behind a lead still braking, no plan within the
+    // limits stops short of the point): the floor watches it against half
+    // the comfort limit rather than the plan's A_max, so that its constant
+    // deceleration (the least peak that stops at the point) takes over at
+    // once. A plan only raised above the comfort limit is not one: it is
+    // the minimum-jerk stop from the moving state, re-planned as the
+    // lead's stop point is refined, and the floor taking it over at half
+    // the comfort limit replaced that smooth stop by its own
+    // constant-deceleration law, with a ramp in and a step out: behind
+    // braking leads, 1.14 m/s^3 of 1 s jerk (p95) beyond what the stop
+    // itself needs, 0.91 without (the sweep, same points, no collision).
     let a_ref = if emergency {
         0.5 * a_plan_mps2.min(cfg.a_max_mps2)
     } else {

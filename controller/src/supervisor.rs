@@ -885,7 +885,7 @@ impl Controller {
                     r_m: r,
                     i_law_a: raw,
                     a_plan_mps2: plan.pattern.a_max_mps2(),
-                    emergency: (plan.raised || plan.short) && !est.lead_stopped,
+                    emergency: plan.short && !est.lead_stopped,
                     was_active: self.floor_active,
                     lead: (!est.lead_stopped && est.v_lead_mps.is_finite()).then_some(*est),
                 },

@@ -210,3 +210,56 @@ fn coasting_and_a_weak_brake_in_t0_add_little_jerk() {
         assert!(m.stop_error_m.abs() < 0.05, "{:?}: {m:?}", x.point);
     }
 }
+
+/// Behind a lead braking at about 3 m/s^2, a plan raised above the comfort
+/// limit (but stopping short within it) is followed as the minimum-jerk
+/// stop it is, not taken over by the safety floor: the 1 s jerk stays
+/// within what the stop itself needs. When such a plan counted as an
+/// emergency, the floor held the car for 39 and 47 cycles and added 0.94
+/// and 1.08 m/s^3.
+#[test]
+fn a_raised_plan_behind_a_braking_lead_is_followed_not_floored() {
+    let base = vplant::Scenario::builtin("step2").unwrap();
+    let pts = [
+        experiment::SweepPoint {
+            grade_pct: -1.41,
+            added_mass_kg: 181.0,
+            pad_mu_scale: 1.298,
+            tyre_mu: 0.78,
+            v0_kph: 45.31,
+            a_max_g: 0.1618,
+            torque_held: false,
+            lead_decel_mps2: Some(3.023),
+            feasible: true,
+        },
+        experiment::SweepPoint {
+            grade_pct: -5.9,
+            added_mass_kg: 247.6,
+            pad_mu_scale: 0.99,
+            tyre_mu: 0.614,
+            v0_kph: 52.86,
+            a_max_g: 0.1835,
+            torque_held: true,
+            lead_decel_mps2: Some(2.929),
+            feasible: true,
+        },
+    ];
+    let w = experiment::shipped_weights().unwrap();
+    let res = experiment::sweep(&base, &pts, &[Law::Fel], w, || {});
+    for x in res.iter().filter(|x| x.hold) {
+        let m = &x.metrics;
+        let needed = m.needed_jerk_mps3.unwrap().max(m.pattern_jerk_mps3);
+        let beyond = m.jerk_1s_peak_mps3 - needed;
+        assert!(
+            beyond < 0.3,
+            "{:?}: {beyond:.2} m/s^3 beyond what the stop needs",
+            x.point
+        );
+        assert!(m.floor_cycles < 5, "{:?}: {m:?}", x.point);
+        assert!(
+            m.min_gap_m > 2.9 && m.stop_error_m.abs() < 0.1,
+            "{:?}: {m:?}",
+            x.point
+        );
+    }
+}
