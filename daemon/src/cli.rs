@@ -6,11 +6,22 @@
 use anyhow::Result;
 
 /// Sets up tracing: to journald when started by systemd (JOURNAL_STREAM is
-/// set), to the terminal otherwise; RUST_LOG filters, default info.
+/// set), to the terminal otherwise; RUST_LOG filters (`level` or
+/// `target=level` directives, comma-separated, as env_logger reads them),
+/// `default_level` when it is unset or does not parse.
+///
+/// A `Targets` filter rather than `EnvFilter`: the latter's span and field
+/// matching brings a regex engine, about 0.35 MiB of text that mlockall
+/// holds resident in the car's program for nothing it logs.
 pub fn init_tracing(default_level: &str) {
+    use tracing_subscriber::filter::{LevelFilter, Targets};
     use tracing_subscriber::prelude::*;
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default_level));
+    let filter = std::env::var("RUST_LOG")
+        .ok()
+        .and_then(|s| s.parse::<Targets>().ok())
+        .unwrap_or_else(|| {
+            Targets::new().with_default(default_level.parse().unwrap_or(LevelFilter::INFO))
+        });
     if std::env::var_os("JOURNAL_STREAM").is_some()
         && let Ok(j) = tracing_journald::layer()
     {

@@ -139,9 +139,15 @@ impl McapFile {
         };
         // Single-threaded compression: zstd's worker threads would each
         // lock an 8 MiB stack and tens of MiB of buffers under mlockall.
+        // Level 1: its 512 KiB window still spans a whole 128 KiB chunk
+        // (each chunk is its own frame, so a longer one finds nothing
+        // more), and its workspace is about a third of the default level
+        // 3's (2 MiB window), all of it locked; a step-2 log is 1.1 %
+        // larger.
         let mut writer = mcap::WriteOptions::new()
             .compression(compression)
             .compression_threads(0)
+            .compression_level(1)
             .profile("")
             .library(concat!("felbrake ", env!("CARGO_PKG_VERSION")))
             .chunk_size(Some(128 * 1024))

@@ -465,7 +465,8 @@ where
     } = parts;
     let handle = std::thread::Builder::new()
         .name("felbrake-ctl".into())
-        .stack_size(1 << 20)
+        // Locked whole under mlockall: twice the 256 KiB pre-faulted below.
+        .stack_size(512 * 1024)
         .spawn(move || {
             let fifo = match rt::set_fifo(priority) {
                 Ok(()) => true,

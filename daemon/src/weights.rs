@@ -101,6 +101,9 @@ impl Saver {
         let st = Arc::clone(&stop);
         let handle = std::thread::Builder::new()
             .name("felbrake-weights".into())
+            // Locked under mlockall, as the logger's: the default 2 MiB
+            // would all be resident for a thread that writes a small file.
+            .stack_size(256 * 1024)
             .spawn(move || {
                 let mut r = SaverReport::default();
                 loop {

@@ -1,8 +1,9 @@
 //! The program for the car links only what it runs: its dependency tree
 //! (`cargo tree -e normal`, what the ECU build links) holds no plotting,
 //! fonts or image codecs, no thread pool, no progress bars, no virtual
-//! vehicle and no async runtime (issue 14); those are the lab's
-//! (`felbrake-lab`) and the bench's (`vplant`).
+//! vehicle, no async runtime and no regex engine (issue 14); those are the
+//! lab's (`felbrake-lab`) and the bench's (`vplant`). Under mlockall all of
+//! the program's text is resident.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 /// Crates that must not be in the ECU program, and why.
@@ -25,6 +26,10 @@ const NOT_ON_THE_CAR: &[(&str, &str)] = &[
         "an async runtime (socketcan's tokio feature is vplant's)",
     ),
     ("futures", "an async runtime"),
+    (
+        "regex-automata",
+        "a regex engine (tracing-subscriber's env-filter; RUST_LOG is read by its Targets filter)",
+    ),
 ];
 
 /// The names of the crates in `felbrake`'s normal dependency tree (not
