@@ -23,6 +23,7 @@ fn options(dir: &std::path::Path, compression: Compression, prefix: &str) -> Log
         dir: dir.to_path_buf(),
         prefix: prefix.into(),
         max_file_bytes: u64::MAX,
+        max_file_age: std::time::Duration::MAX,
         compression,
         flush_interval: Duration::from_secs(1),
         sync_interval: Duration::from_secs(5),

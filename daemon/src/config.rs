@@ -81,10 +81,16 @@ pub enum Compression {
 pub struct LogConfig {
     /// Log on or off.
     pub enabled: bool,
-    /// Directory for the MCAP files (one per run, and per size limit).
+    /// Directory for the MCAP files (one per run, and per size and time
+    /// limit).
     pub dir: PathBuf,
     /// Start a new file past this size, MiB.
     pub max_file_mib: u64,
+    /// Start a new file after this long, minutes. The writer keeps an
+    /// index entry for every chunk of the open file until it finishes it
+    /// (about 350 B, one to two chunks a second here): 3.6 MiB an hour of
+    /// locked memory, which only a new file gives back.
+    pub max_file_minutes: u64,
     /// Chunk compression.
     pub compression: Compression,
     /// Finish a chunk at least this often, ms: what a kill -9 can lose.
@@ -105,6 +111,7 @@ impl Default for LogConfig {
             enabled: true,
             dir: PathBuf::from("/var/log/felbrake"),
             max_file_mib: 256,
+            max_file_minutes: 5,
             compression: Compression::Zstd,
             flush_interval_ms: 1000,
             sync_interval_ms: 5000,
@@ -302,6 +309,13 @@ impl Config {
                 "must be within 1..1048576 (1 MiB to 1 TiB)",
             ));
         }
+        if !(1..=1440).contains(&g.max_file_minutes) {
+            errors.push(err(
+                "log.max_file_minutes",
+                g.max_file_minutes,
+                "must be within 1..1440 (a minute to a day)",
+            ));
+        }
         if !(10..=600_000).contains(&g.flush_interval_ms) {
             errors.push(err(
                 "log.flush_interval_ms",
@@ -380,6 +394,8 @@ mod tests {
                 "[log]\nmax_file_mib = 9223372036854775807\n",
                 "log.max_file_mib",
             ),
+            ("[log]\nmax_file_minutes = 0\n", "log.max_file_minutes"),
+            ("[log]\nmax_file_minutes = 1441\n", "log.max_file_minutes"),
             (
                 "[controller]\nplan_range_m = 1e308\n",
                 "controller.plan_range_m",

@@ -47,6 +47,9 @@ pub struct LoggerOptions {
     pub prefix: String,
     /// Start a new file past this size, bytes.
     pub max_file_bytes: u64,
+    /// Start a new file after it has been open this long (what bounds the
+    /// writer's chunk index, kept in memory until the file is finished).
+    pub max_file_age: Duration,
     /// Chunk compression.
     pub compression: Compression,
     /// Finish a chunk this often.
@@ -118,6 +121,7 @@ struct McapFile {
     handle: File,
     ch: Channels,
     seq: u32,
+    opened: Instant,
 }
 
 impl McapFile {
@@ -185,6 +189,7 @@ impl McapFile {
             handle,
             ch,
             seq: 0,
+            opened: Instant::now(),
         })
     }
 
@@ -455,12 +460,12 @@ impl State {
                 self.failed(&e);
             }
         }
-        let too_big = !self.o.single_file
-            && self
-                .file
-                .as_ref()
-                .is_some_and(|f| f.size() >= self.o.max_file_bytes);
-        if too_big {
+        let full = !self.o.single_file
+            && self.file.as_ref().is_some_and(|f| {
+                f.size() >= self.o.max_file_bytes
+                    || now.duration_since(f.opened) >= self.o.max_file_age
+            });
+        if full {
             self.close();
             self.open_next();
         }

@@ -424,6 +424,7 @@ impl ReplayWriter {
             dir: dir.to_path_buf(),
             prefix,
             max_file_bytes: u64::MAX,
+            max_file_age: Duration::MAX,
             compression: Compression::Zstd,
             flush_interval: Duration::from_secs(1),
             sync_interval: Duration::from_secs(3600),

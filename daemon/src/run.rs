@@ -318,6 +318,7 @@ fn start_log<B: InProcessBus>(
         dir: cfg.log.dir.clone(),
         prefix,
         max_file_bytes: cfg.log.max_file_mib.saturating_mul(1 << 20),
+        max_file_age: Duration::from_secs(cfg.log.max_file_minutes.saturating_mul(60)),
         compression: cfg.log.compression,
         flush_interval: Duration::from_millis(cfg.log.flush_interval_ms),
         sync_interval: Duration::from_millis(cfg.log.sync_interval_ms),

@@ -242,7 +242,7 @@ fn an_unwritable_log_directory_does_not_stop_the_loop() {
 }
 
 #[test]
-fn logging_off_writes_nothing_and_files_rotate_at_the_size_limit() {
+fn logging_off_writes_nothing_and_files_rotate_at_the_size_and_time_limits() {
     let dir = tempfile::tempdir().unwrap();
     let (cfg, text) = config(dir.path(), "");
     let mut off = cfg.clone();
@@ -251,20 +251,28 @@ fn logging_off_writes_nothing_and_files_rotate_at_the_size_limit() {
     assert!(r.log.is_none());
     assert!(!dir.path().join("log").exists());
 
-    let mut small = cfg;
-    small.log.max_file_mib = 0; // every maintenance pass starts a new file
+    // Every maintenance pass starts a new file: past the size limit, and
+    // (the other case) past the time limit; none loses a cycle.
+    let mut small = cfg.clone();
+    small.log.max_file_mib = 0;
     small.log.flush_interval_ms = 0;
-    let r = run_sim(&small, &text, "step2", 100);
-    let files = r.log.unwrap().files;
-    assert!(files.len() > 1, "{files:?}");
-    let mut n = 0;
-    for p in &files {
-        let f = LogFile::read_path(p).unwrap();
-        assert!(f.truncated.is_none());
-        assert!(f.metadata_of("felbrake.config").is_some());
-        n += f.topic(topic::CYCLE).count();
+    let mut short = cfg;
+    short.log.max_file_minutes = 0;
+    short.log.flush_interval_ms = 0;
+    for limited in [small, short] {
+        let r = run_sim(&limited, &text, "step2", 100);
+        let files = r.log.unwrap().files;
+        assert!(files.len() > 1, "{files:?}");
+        let mut n = 0;
+        for p in &files {
+            let f = LogFile::read_path(p).unwrap();
+            assert!(f.truncated.is_none());
+            assert!(f.metadata_of("felbrake.config").is_some());
+            n += f.topic(topic::CYCLE).count();
+        }
+        assert_eq!(n, 100);
+        std::fs::remove_dir_all(dir.path().join("log")).unwrap();
     }
-    assert_eq!(n, 100);
 }
 
 #[test]

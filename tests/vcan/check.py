@@ -259,6 +259,14 @@ def check_replay_to_bus(name, d):
     print(f"  {name}: {len(played)} frames played in order; timing error p50 {p50 * 1e3:.2f} ms, p99 {p99 * 1e3:.2f} ms, max {errs[-1] * 1e3:.2f} ms")
 
 
+def case_long_drive(name, d, data, t, report, cycles, frames):
+    stops_like_lockstep(name, d, data, os.path.join(data, "long_drive.toml"), cycles)
+    check(all(c["fault"] == "None" for c in while_plant_ran(t, cycles)), f"{name}: no fault while the plant ran")
+    span_s = (cycles[-1]["t_mono_ns"] - cycles[0]["t_mono_ns"]) / 1e9
+    check(span_s >= 600.0, f"{name}: ran {span_s:.0f} s, ten minutes or more")
+    print(f"    peak RSS of felbrake over {span_s:.0f} s: {report['peak_rss_kib'] / 1024:.1f} MiB")
+
+
 ASSERTIONS = {
     "step2_learned": case_step2_learned,
     "mass_plus200": case_mass_plus200,
@@ -266,6 +274,8 @@ ASSERTIONS = {
     "bad_checksum": case_bad_checksum,
     "iface_bounce": case_iface_bounce,
 }
+# Cases run only when named (tests/vcan/run CASE).
+OPTIONAL = {"long_drive": case_long_drive}
 
 
 # A plant that fell this far behind real time sent no frame for that long,
@@ -320,7 +330,7 @@ def check_case(name, d, data):
             return
         t = read_log(d)
         report, cycles, frames = common(name, d, t)
-        ASSERTIONS[name](name, d, data, t, report, cycles, frames)
+        (ASSERTIONS.get(name) or OPTIONAL[name])(name, d, data, t, report, cycles, frames)
     except Exception as e:  # a missing file or a malformed log is a failure, with its cause
         check(False, f"{name}: {type(e).__name__}: {e}")
 

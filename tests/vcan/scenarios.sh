@@ -114,6 +114,11 @@ run_case() {
         echo 10 >"$d/injected_per_id"
         wait "$PL"
         ;;
+    long_drive)
+        # Ten minutes on the bus (peak RSS over a long run, BENCHMARKS.md).
+        start_felbrake "$d" "$DATA/long_drive.toml"
+        plant "$d" "$DATA/long_drive.toml"
+        ;;
     iface_bounce)
         start_felbrake "$d" "$DATA/far_lead.toml"
         plant "$d" "$DATA/far_lead.toml" &
