@@ -11,8 +11,9 @@ use anyhow::Result;
 /// `default_level` when it is unset or does not parse.
 ///
 /// A `Targets` filter rather than `EnvFilter`: the latter's span and field
-/// matching brings a regex engine, about 0.35 MiB of text that mlockall
-/// holds resident in the car's program for nothing it logs.
+/// matching brings a regex engine, about 0.75 MB of text and read-only
+/// data that mlockall holds resident in the car's program for nothing it
+/// logs.
 pub fn init_tracing(default_level: &str) {
     use tracing_subscriber::filter::{LevelFilter, Targets};
     use tracing_subscriber::prelude::*;

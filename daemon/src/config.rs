@@ -88,8 +88,9 @@ pub struct LogConfig {
     pub max_file_mib: u64,
     /// Start a new file after this long, minutes. The writer keeps an
     /// index entry for every chunk of the open file until it finishes it
-    /// (about 350 B, one to two chunks a second here): 3.6 MiB an hour of
-    /// locked memory, which only a new file gives back.
+    /// (about 350 B, one to two chunks a second here): locked memory that
+    /// only a new file gives back (0.6 MiB over the first ten minutes on
+    /// vcan0, BENCHMARKS.md).
     pub max_file_minutes: u64,
     /// Chunk compression.
     pub compression: Compression,
