@@ -11,7 +11,6 @@ use std::sync::atomic::AtomicBool;
 use std::time::{Duration, Instant};
 
 use felbrake::config::{Compression, Config};
-use felbrake::control::LogSink;
 use felbrake::logger::{Logger, LoggerOptions};
 use felbrake::record::{CycleLog, CycleTiming, Record};
 use felbrake::run::{BusChoice, RunOptions, run};
@@ -61,12 +60,11 @@ fn sample_records() -> Vec<Record> {
 }
 
 fn push_latency(dir: &std::path::Path, records: &[Record], cycles: u32) {
-    let (tx, rx) = rtrb::RingBuffer::new(2048);
+    let (mut sink, rx) = felbrake::queue::channel(2048, false);
     let Ok((logger, _text)) = Logger::spawn(options(dir, Compression::Zstd, "push"), rx) else {
         println!("logging_push_p99 failed -");
         return;
     };
-    let mut sink = LogSink::new(Some(tx));
     let mut h = Histogram::new();
     // `cycles` cycles at 1 kHz: each pushes one cycle's records.
     let start = Instant::now();
@@ -96,11 +94,10 @@ fn write_rate(
     name: &str,
     n_cycles: u64,
 ) {
-    let (tx, rx) = rtrb::RingBuffer::new(8192);
+    let (mut sink, rx) = felbrake::queue::channel(8192, true);
     let Ok((logger, _text)) = Logger::spawn(options(dir, compression, name), rx) else {
         return;
     };
-    let mut sink = LogSink::lossless(tx);
     let t0 = Instant::now();
     for _ in 0..n_cycles {
         for r in records {

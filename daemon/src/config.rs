@@ -98,8 +98,9 @@ pub struct LogConfig {
     pub flush_interval_ms: u64,
     /// fsync the file this often, ms: what a power loss can lose.
     pub sync_interval_ms: u64,
-    /// Records the control thread can queue for the logger; past that they
-    /// are dropped and counted.
+    /// Frames and events the control thread can queue for the logger (about
+    /// 8 s of them at the default); cycles and weights queue in a ring a
+    /// sixteenth as long (13 s). Past that they are dropped and counted.
     pub queue_capacity: usize,
     /// Log the weights, and save them (logging on or off), when they moved
     /// this far (Euclidean) since last logged.

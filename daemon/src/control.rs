@@ -20,68 +20,10 @@ use controller::{ControlNode, RxCounters, Verdict};
 
 use crate::bus::{CanBus, RX_IDS, Recv};
 use crate::clock::Clock;
+use crate::queue::LogSink;
 use crate::record::{CycleLog, CycleTiming, Event, Record, WeightsReason};
 use crate::stats::{Histogram, Percentiles};
 use crate::weights::SaverHandle;
-
-/// The control thread's end of the logger queue: pushes never wait; when
-/// the queue is full the record is dropped and counted.
-#[derive(Debug)]
-pub struct LogSink {
-    tx: Option<rtrb::Producer<Record>>,
-    dropped: Arc<AtomicU64>,
-    lossless: bool,
-}
-
-impl LogSink {
-    /// A sink into `tx` (None: logging off).
-    pub fn new(tx: Option<rtrb::Producer<Record>>) -> Self {
-        Self {
-            tx,
-            dropped: Arc::new(AtomicU64::new(0)),
-            lossless: false,
-        }
-    }
-
-    /// A sink that waits for the logger instead of dropping: for simulated
-    /// time, where the loop runs as fast as the CPU allows and no deadline
-    /// is at stake, so that the log is complete and deterministic.
-    pub fn lossless(tx: rtrb::Producer<Record>) -> Self {
-        Self {
-            lossless: true,
-            ..Self::new(Some(tx))
-        }
-    }
-
-    /// Queues a record, or counts it as dropped.
-    pub fn push(&mut self, r: Record) {
-        let Some(tx) = self.tx.as_mut() else { return };
-        let mut r = r;
-        loop {
-            match tx.push(r) {
-                Ok(()) => return,
-                Err(rtrb::PushError::Full(back)) if self.lossless && !tx.is_abandoned() => {
-                    r = back;
-                    std::thread::yield_now();
-                }
-                Err(_) => {
-                    self.dropped.fetch_add(1, Ordering::Relaxed);
-                    return;
-                }
-            }
-        }
-    }
-
-    /// Records dropped so far.
-    pub fn dropped(&self) -> u64 {
-        self.dropped.load(Ordering::Relaxed)
-    }
-
-    /// The shared drop counter.
-    pub fn dropped_counter(&self) -> Arc<AtomicU64> {
-        Arc::clone(&self.dropped)
-    }
-}
 
 /// Parameters of the loop.
 #[derive(Debug, Clone, Copy)]

@@ -8,7 +8,8 @@
 //! - [`bus`]: the SocketCAN raw socket and the in-process bus;
 //! - [`candump`]: candump -l logs, to and from MCAP;
 //! - [`control`]: the loop itself;
-//! - [`record`] and [`logger`]: what is logged and the MCAP writer thread;
+//! - [`record`], [`queue`] and [`logger`]: what is logged, how it reaches
+//!   the logger thread, and the MCAP writer;
 //! - [`logread`]: reading the logs back, tolerant of a file cut short;
 //! - [`weights`]: atomic save and tolerant load of the weights;
 //! - [`replay`]: replaying logs through the same path, exactly or what-if;
@@ -23,6 +24,7 @@ pub mod config;
 pub mod control;
 pub mod logger;
 pub mod logread;
+pub mod queue;
 pub mod record;
 pub mod replay;
 pub mod rt;

@@ -497,7 +497,7 @@ impl Logger {
     /// thread is an error.
     pub fn spawn(
         o: LoggerOptions,
-        mut rx: rtrb::Consumer<Record>,
+        mut rx: crate::queue::LogSource,
     ) -> std::io::Result<(Self, TextLog)> {
         let stop = Arc::new(AtomicBool::new(false));
         let (text_tx, text_rx) = mpsc::channel::<LogJson>();
@@ -522,7 +522,7 @@ impl Logger {
                 let mut last_sync = Instant::now();
                 loop {
                     let mut n = 0;
-                    while let Ok(r) = rx.pop() {
+                    while let Some(r) = rx.pop() {
                         st.record(&r);
                         n += 1;
                         if n % 256 == 0 {

@@ -11,9 +11,9 @@ use controller::Network;
 use felbrake::candump;
 use felbrake::clock::{Clock, MonotonicClock};
 use felbrake::config::{Compression, Config};
-use felbrake::control::LogSink;
 use felbrake::logger::{Logger, LoggerOptions};
 use felbrake::logread::LogReader;
+use felbrake::queue::LogSink;
 use felbrake::record::{Event, FrameJson, Record, WeightsReason, topic};
 use felbrake::replay::{
     CycleStream, CycleTiming, ReplayedCycle, Replayer, RunHead, RunSummary, SummaryBuilder, WhatIf,
@@ -418,7 +418,7 @@ impl ReplayWriter {
                 .collect::<Vec<_>>()
                 .join(","),
         );
-        let (tx, rx) = rtrb::RingBuffer::new(4096);
+        let (mut sink, rx) = felbrake::queue::channel(4096, true);
         let (wall, first) = (first.t_wall_ns, first.t_mono_ns);
         let o = LoggerOptions {
             dir: dir.to_path_buf(),
@@ -434,7 +434,6 @@ impl ReplayWriter {
         };
         let (logger, _text) =
             Logger::spawn(o, rx).with_context(|| format!("writing {}", path.display()))?;
-        let mut sink = LogSink::lossless(tx);
         sink.push(Record::Weights(
             first,
             WeightsReason::Start,

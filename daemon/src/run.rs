@@ -14,8 +14,9 @@ use controller::{ControlNode, Controller};
 use crate::bus::{CanBus, InProcessBus, NoBus, SocketBus};
 use crate::clock::{Clock, MonotonicClock, SimClock};
 use crate::config::Config;
-use crate::control::{LogSink, LoopOptions, LoopReport, LoopShared, run_loop};
+use crate::control::{LoopOptions, LoopReport, LoopShared, run_loop};
 use crate::logger::{Logger, LoggerOptions, LoggerReport, TextLog, level};
+use crate::queue::LogSink;
 use crate::record::{Record, WeightsReason};
 use crate::rt;
 use crate::weights::{self, Loaded, Saver, SaverHandle};
@@ -276,7 +277,7 @@ fn start_log<B: InProcessBus>(
     weights_source: &str,
 ) -> Result<(LogSink, Option<Logger>, Option<TextLog>), RunError> {
     if !cfg.log.enabled {
-        return Ok((LogSink::new(None), None, None));
+        return Ok((LogSink::off(), None, None));
     }
     let sim_time = bus.simulated_time();
     let (wall_ns, mono_ns) = if sim_time {
@@ -285,7 +286,7 @@ fn start_log<B: InProcessBus>(
     } else {
         (MonotonicClock.wall_ns(), MonotonicClock.now_ns())
     };
-    let (tx, rx) = rtrb::RingBuffer::new(cfg.log.queue_capacity);
+    let (sink, rx) = crate::queue::channel(cfg.log.queue_capacity, sim_time);
     let mut meta = BTreeMap::new();
     meta.insert("toml".to_string(), config_text.to_string());
     meta.insert(
@@ -330,11 +331,6 @@ fn start_log<B: InProcessBus>(
         dir: cfg.log.dir.display().to_string(),
         source,
     })?;
-    let sink = if sim_time {
-        LogSink::lossless(tx)
-    } else {
-        LogSink::new(Some(tx))
-    };
     Ok((sink, Some(logger), Some(text)))
 }
 

@@ -11,7 +11,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use controller::{ControlNode, Controller};
 use felbrake::clock::SimClock;
-use felbrake::control::{LogSink, LoopOptions, LoopShared, run_loop};
+use felbrake::control::{LoopOptions, LoopShared, run_loop};
 use felbrake::weights::Saver;
 use vplant::Scenario;
 use vplant::SimBus;
@@ -59,15 +59,14 @@ fn allocations(cycles: u64) -> u64 {
     let mut bus = SimBus::new(&sc, vplant::lockstep::CONTROL_PERIOD_NS);
     let mut clock = SimClock::new();
     let mut node = ControlNode::new(Controller::new(sc.controller), sc.node);
-    let (tx, mut rx) = rtrb::RingBuffer::new(1 << 16);
-    let mut sink = LogSink::lossless(tx);
+    let (mut sink, mut rx) = felbrake::queue::channel(1 << 16, true);
     let drain = std::thread::spawn(move || {
         let mut n = 0u64;
         loop {
             match rx.pop() {
-                Ok(_) => n += 1,
-                Err(_) if rx.is_abandoned() => return n,
-                Err(_) => std::thread::yield_now(),
+                Some(_) => n += 1,
+                None if rx.is_abandoned() && rx.is_empty() => return n,
+                None => std::thread::yield_now(),
             }
         }
     });
