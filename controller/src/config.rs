@@ -77,13 +77,27 @@ pub enum ControlLaw {
     FeedbackOnly,
     /// `K_p e + K_i \int e dt + K_d de/dt` with `e = V_v - V_d`, gains
     /// fixed; the integral starts at 0 each braking and is held while the
-    /// command saturates (anti-windup).
+    /// command saturates (anti-windup). Its `K_p` is its own, tuned with
+    /// the other two; `kp_a_per_mps` of the configuration is eqn 1's.
     Pid {
+        /// Proportional gain, A per m/s.
+        kp_a_per_mps: f64,
         /// Integral gain, A per m.
         ki_a_per_m: f64,
         /// Derivative gain, A per m/s^2.
         kd_a_per_mps2: f64,
     },
+}
+
+impl ControlLaw {
+    /// Short name, for tables and reports.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::Fel => "FEL",
+            Self::FeedbackOnly => "feedback only",
+            Self::Pid { .. } => "PID",
+        }
+    }
 }
 
 /// Parameters of [`crate::Controller`].
@@ -304,10 +318,12 @@ impl ControllerConfig {
             "must be at most 1 (learning diverges)",
         );
         if let ControlLaw::Pid {
+            kp_a_per_mps,
             ki_a_per_m,
             kd_a_per_mps2,
         } = self.law
         {
+            c.within("law.kp_a_per_mps", kp_a_per_mps, 0.0, 10.0);
             c.within("law.ki_a_per_m", ki_a_per_m, 0.0, 100.0);
             c.within("law.kd_a_per_mps2", kd_a_per_mps2, 0.0, 100.0);
         }

@@ -1333,9 +1333,10 @@ mod tests {
             "no learning without the network"
         );
 
-        let (ki, kd) = (2.0, 0.0);
+        let (kp, ki, kd) = (1.5, 2.0, 0.0);
         let mut c = Controller::new(ControllerConfig {
             law: ControlLaw::Pid {
+                kp_a_per_mps: kp,
                 ki_a_per_m: ki,
                 kd_a_per_mps2: kd,
             },
@@ -1350,17 +1351,21 @@ mod tests {
             fb.push(o.i_fb_a);
         }
         assert!(fb.windows(2).all(|w| w[1] > w[0]), "{fb:?}");
+        // The PID's own K_p, not eqn 1's.
+        assert!((fb[0] - (kp * 0.1 + ki * 0.1 * DT)).abs() < 0.02, "{fb:?}");
         let e = fb[1] - fb[0];
         assert!((e - ki * 0.1 * DT).abs() < 0.02, "integral step {e}");
         // Bad gains are refused by validation.
         let bad = ControllerConfig {
             law: ControlLaw::Pid {
+                kp_a_per_mps: -1.0,
                 ki_a_per_m: f64::NAN,
                 kd_a_per_mps2: -1.0,
             },
             ..cfg()
         };
         let errs = bad.validate("controller.").unwrap_err();
+        assert!(errs.iter().any(|e| e.key == "controller.law.kp_a_per_mps"));
         assert!(errs.iter().any(|e| e.key == "controller.law.ki_a_per_m"));
         assert!(errs.iter().any(|e| e.key == "controller.law.kd_a_per_mps2"));
     }

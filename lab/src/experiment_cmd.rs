@@ -4,7 +4,8 @@
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
-use felbrake_lab::experiment::{self, Law, PaperOptions, report};
+use controller::ControlLaw;
+use felbrake_lab::experiment::{self, PaperOptions, report};
 use indicatif::{ProgressBar, ProgressStyle};
 
 /// `felbrake-lab experiment ...`.
@@ -109,7 +110,7 @@ pub fn run(cmd: &ExperimentCmd) -> Result<()> {
             let w = r
                 .weights_step2
                 .context("the paper run produced no step-2 weights")?;
-            let laws = [Law::Fel, Law::FeedbackOnly, r.pid.law()];
+            let laws = [ControlLaw::Fel, ControlLaw::FeedbackOnly, r.pid.law()];
             let pts = experiment::sweep_points(*points, *seed);
             let bar = ProgressBar::new((2 * pts.len() * laws.len()) as u64);
             bar.set_style(

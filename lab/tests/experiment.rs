@@ -2,7 +2,8 @@
 //! the report and figures written from it.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use felbrake_lab::experiment::{self, Law, Mode, PaperOptions, report};
+use controller::ControlLaw;
+use felbrake_lab::experiment::{self, Mode, PaperOptions, report};
 
 #[test]
 fn the_papers_claims_hold_and_the_report_is_written() {
@@ -89,7 +90,7 @@ fn a_small_sweep_runs_every_law_on_every_point() {
         |_| {},
     )
     .unwrap();
-    let laws = [Law::Fel, Law::FeedbackOnly, r.pid.law()];
+    let laws = [ControlLaw::Fel, ControlLaw::FeedbackOnly, r.pid.law()];
     let n = std::sync::atomic::AtomicUsize::new(0);
     let base = vplant::Scenario::builtin("step2").unwrap();
     let res = experiment::sweep(&base, &pts, &laws, r.weights_step2.unwrap(), || {
@@ -117,7 +118,13 @@ fn a_reduced_sweep_has_no_collision_and_no_roll_away() {
     assert!(pts.iter().any(|p| p.torque_held) && pts.iter().any(|p| !p.torque_held));
     let r = experiment::paper(&PaperOptions::default(), |_| {}).unwrap();
     let base = vplant::Scenario::builtin("step2").unwrap();
-    let res = experiment::sweep(&base, &pts, &[Law::Fel], r.weights_step2.unwrap(), || {});
+    let res = experiment::sweep(
+        &base,
+        &pts,
+        &[ControlLaw::Fel],
+        r.weights_step2.unwrap(),
+        || {},
+    );
     for x in &res {
         assert!(
             x.metrics.min_gap_m >= 0.0,
@@ -135,7 +142,7 @@ fn a_reduced_sweep_has_no_collision_and_no_roll_away() {
             );
         }
     }
-    let stats = report::sweep_stats(&res, &[Law::Fel]);
+    let stats = report::sweep_stats(&res, &[ControlLaw::Fel]);
     let on = stats.iter().find(|s| s.hold).unwrap();
     assert!(on.feasible > 30, "{} feasible points", on.feasible);
 }
@@ -198,7 +205,7 @@ fn coasting_and_a_weak_brake_in_t0_add_little_jerk() {
         point(-5.6, 345.0, 0.78, 0.97, 41.0, 0.271),
     ];
     let w = experiment::shipped_weights().unwrap();
-    let res = experiment::sweep(&base, &pts, &[Law::Fel], w, || {});
+    let res = experiment::sweep(&base, &pts, &[ControlLaw::Fel], w, || {});
     for x in res.iter().filter(|x| x.hold) {
         let m = &x.metrics;
         let beyond = m.jerk_1s_peak_mps3 - m.pattern_jerk_mps3;
@@ -245,7 +252,7 @@ fn a_raised_plan_behind_a_braking_lead_is_followed_not_floored() {
         },
     ];
     let w = experiment::shipped_weights().unwrap();
-    let res = experiment::sweep(&base, &pts, &[Law::Fel], w, || {});
+    let res = experiment::sweep(&base, &pts, &[ControlLaw::Fel], w, || {});
     for x in res.iter().filter(|x| x.hold) {
         let m = &x.metrics;
         let needed = m.needed_jerk_mps3.unwrap().max(m.pattern_jerk_mps3);

@@ -15,59 +15,9 @@ pub mod faults;
 pub mod plot;
 pub mod report;
 
-use controller::{ControlLaw, Controller, ControllerConfig, G_MPS2, Network, Pattern};
+use controller::{ControlLaw, Controller, G_MPS2, Network, Pattern};
 use serde::Serialize;
 use vplant::{CycleRecord, Lockstep, Observer, Scenario, ScenarioError, Summary};
-
-/// A control law under test, by name.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
-pub enum Law {
-    /// The paper's feedback-error learning.
-    Fel,
-    /// K_p alone.
-    FeedbackOnly,
-    /// The fixed-gain PID.
-    Pid {
-        /// K_p, A per m/s.
-        kp: f64,
-        /// K_i, A per m.
-        ki: f64,
-        /// K_d, A per m/s^2.
-        kd: f64,
-    },
-}
-
-impl Law {
-    /// Short name for tables.
-    pub fn name(&self) -> &'static str {
-        match self {
-            Self::Fel => "FEL",
-            Self::FeedbackOnly => "feedback only",
-            Self::Pid { .. } => "PID",
-        }
-    }
-
-    /// The controller configuration for this law on top of `base`.
-    pub fn apply(&self, base: ControllerConfig) -> ControllerConfig {
-        let mut c = base;
-        match *self {
-            Self::Fel => c.law = ControlLaw::Fel,
-            Self::FeedbackOnly => {
-                c.law = ControlLaw::FeedbackOnly;
-                c.learning = false;
-            }
-            Self::Pid { kp, ki, kd } => {
-                c.law = ControlLaw::Pid {
-                    ki_a_per_m: ki,
-                    kd_a_per_mps2: kd,
-                };
-                c.kp_a_per_mps = kp;
-                c.learning = false;
-            }
-        }
-        c
-    }
-}
 
 /// Whose controller: the paper's, or felbrake's.
 ///
@@ -206,7 +156,7 @@ pub struct Trial {
     /// Scenario name.
     pub scenario: String,
     /// Control law.
-    pub law: Law,
+    pub law: ControlLaw,
     /// Learning on.
     pub learning: bool,
     /// Trial number within its experiment, from 1.
@@ -227,7 +177,7 @@ pub fn run_trial(
     mode: Mode,
     sc: &Scenario,
     ctrl: Controller,
-    law: Law,
+    law: ControlLaw,
     trial: u32,
 ) -> (Trial, Controller) {
     let learning = ctrl.config().learning;
@@ -249,12 +199,11 @@ pub fn run_trial(
 }
 
 /// `sc` with its controller set to `law`, learning as given.
-pub fn with_law(sc: &Scenario, law: Law, learning: bool) -> Scenario {
+pub fn with_law(sc: &Scenario, law: ControlLaw, learning: bool) -> Scenario {
     let mut sc = sc.clone();
-    sc.controller = law.apply(sc.controller);
-    if law == Law::Fel {
-        sc.controller.learning = learning;
-    }
+    sc.controller.law = law;
+    // Only the paper's law has a network to learn.
+    sc.controller.learning = learning && law == ControlLaw::Fel;
     sc
 }
 
@@ -293,12 +242,18 @@ pub struct PidTuning {
 
 impl PidTuning {
     /// The baseline law with these gains.
-    pub fn law(&self) -> Law {
-        Law::Pid {
-            kp: self.kp,
-            ki: self.ki,
-            kd: self.kd,
-        }
+    pub fn law(&self) -> ControlLaw {
+        pid(self.kp, self.ki, self.kd)
+    }
+}
+
+/// The PID baseline with gains `kp` (A per m/s), `ki` (A per m), `kd` (A
+/// per m/s^2).
+pub fn pid(kp: f64, ki: f64, kd: f64) -> ControlLaw {
+    ControlLaw::Pid {
+        kp_a_per_mps: kp,
+        ki_a_per_m: ki,
+        kd_a_per_mps2: kd,
     }
 }
 
@@ -331,7 +286,7 @@ pub fn tune_pid(step2: &Scenario) -> PidTuning {
     let results: Vec<((f64, f64, f64), f64)> = grid
         .par_iter()
         .map(|&(kp, ki, kd)| {
-            let law = Law::Pid { kp, ki, kd };
+            let law = pid(kp, ki, kd);
             let sc = with_law(step2, law, false);
             let (t, _) = run_trial(
                 "tuning",
@@ -424,7 +379,7 @@ fn step1_sequence(
             mode,
             &step1,
             Controller::with_network(step1.controller, net),
-            Law::Fel,
+            ControlLaw::Fel,
             k,
         );
         progress(&format!(
@@ -466,7 +421,7 @@ fn fel_after_step1(
         mode,
         &step2,
         Controller::with_network(step2.controller, net),
-        Law::Fel,
+        ControlLaw::Fel,
         1,
     );
     progress(&format!(
@@ -486,13 +441,13 @@ fn fel_after_step1(
         ("adaptation", "downgrade3", false),
     ];
     for (exp, name, learning) in cases {
-        let sc = with_law(&mode.apply(builtin(name)?), Law::Fel, learning);
+        let sc = with_law(&mode.apply(builtin(name)?), ControlLaw::Fel, learning);
         let (t, _) = run_trial(
             exp,
             mode,
             &sc,
             Controller::with_network(sc.controller, w2),
-            Law::Fel,
+            ControlLaw::Fel,
             1,
         );
         progress(&format!(
@@ -531,7 +486,7 @@ pub fn paper(
     ));
     let pid_law = pid.law();
     // Baselines on every scenario, with felbrake's controller.
-    for law in [Law::FeedbackOnly, pid_law] {
+    for law in [ControlLaw::FeedbackOnly, pid_law] {
         for (exp, name) in [
             ("step1", "step1"),
             ("step2", "step2"),
@@ -641,7 +596,7 @@ pub struct SweepResult {
     /// The car, road and lead.
     pub point: SweepPoint,
     /// The law.
-    pub law: Law,
+    pub law: ControlLaw,
     /// Holding enabled.
     pub hold: bool,
     /// Metrics.
@@ -895,12 +850,12 @@ impl Observer for SweepObserver {
 pub fn sweep(
     base: &Scenario,
     points: &[SweepPoint],
-    laws: &[Law],
+    laws: &[ControlLaw],
     w_fel: Network,
     tick: impl Fn() + Sync,
 ) -> Vec<SweepResult> {
     use rayon::prelude::*;
-    let jobs: Vec<(SweepPoint, Law, bool)> = [true, false]
+    let jobs: Vec<(SweepPoint, ControlLaw, bool)> = [true, false]
         .iter()
         .flat_map(|&hold| {
             points
@@ -910,10 +865,10 @@ pub fn sweep(
         .collect();
     jobs.par_iter()
         .map(|&(point, law, hold)| {
-            let mut sc = with_law(&sweep_scenario(base, &point), law, law == Law::Fel);
+            let mut sc = with_law(&sweep_scenario(base, &point), law, law == ControlLaw::Fel);
             sc.controller.hold_enabled = hold;
             let ctrl = match law {
-                Law::Fel => Controller::with_network(sc.controller, w_fel),
+                ControlLaw::Fel => Controller::with_network(sc.controller, w_fel),
                 _ => Controller::new(sc.controller),
             };
             let mut sim = Lockstep::new(&sc, ctrl);

@@ -4,11 +4,12 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
+use controller::ControlLaw;
 use serde::Serialize;
 
 use super::plot::{Line, Panel, PlotError, figure};
 use super::{
-    LEAD_BRAKE_AT_S, LEAD_HEADWAY_S, LEAD_REACTION_S, Law, Mode, PaperResults, SweepResult, Trial,
+    LEAD_BRAKE_AT_S, LEAD_HEADWAY_S, LEAD_REACTION_S, Mode, PaperResults, SweepResult, Trial,
     quantiles,
 };
 
@@ -737,7 +738,7 @@ fn md_jerk_by_lead(md: &mut String, stats: &[SweepStats]) {
 /// The sweep's figures for one law and one hold setting.
 #[derive(Debug, Clone, Serialize)]
 pub struct SweepStats {
-    /// Law.
+    /// Control law, by name.
     pub law: String,
     /// Holding enabled.
     pub hold: bool,
@@ -778,7 +779,7 @@ pub struct SweepStats {
 }
 
 /// The figures of every law and hold setting.
-pub fn sweep_stats(results: &[SweepResult], laws: &[Law]) -> Vec<SweepStats> {
+pub fn sweep_stats(results: &[SweepResult], laws: &[ControlLaw]) -> Vec<SweepStats> {
     let mut out = Vec::new();
     for hold in [true, false] {
         for l in laws {
@@ -834,7 +835,7 @@ pub fn sweep_stats(results: &[SweepResult], laws: &[Law]) -> Vec<SweepStats> {
 /// Writes the sweep's `summary.json`, `REPORT.md` and figures.
 pub fn write_sweep(
     results: &[SweepResult],
-    laws: &[Law],
+    laws: &[ControlLaw],
     dir: &Path,
     command: &str,
 ) -> Result<Vec<SweepStats>, std::io::Error> {
