@@ -67,6 +67,11 @@ pub struct BrakeModel {
     theta: [f64; 2],
     /// Covariance (symmetric 2x2: p00, p01, p11).
     p: [f64; 3],
+    /// Forgotten sums of the squared residuals and of their weights: the
+    /// residuals' variance, which scales `p` into the estimate's
+    /// covariance. One prior pseudo-measurement of variance 1, the unit
+    /// the prior spread is stated in.
+    e2: [f64; 2],
     updates: u32,
 }
 
@@ -78,6 +83,7 @@ impl BrakeModel {
             theta: [cfg.decel_per_mpa, cfg.decel_off_mps2],
             // Prior spread: b within about +-50 %, c within about 0.5 m/s^2.
             p: [(0.5 * cfg.decel_per_mpa).powi(2), 0.0, 0.25],
+            e2: [1.0, 1.0],
             updates: 0,
         }
     }
@@ -86,6 +92,16 @@ impl BrakeModel {
     pub fn decel_per_mpa(&self) -> f64 {
         self.theta[0]
     }
+    /// The strongest the brake may still be, m/s^2 per MPa: the estimate
+    /// plus twice its spread (at the prior, the nominal car and more). A
+    /// rate of deceleration bounded through this bounds it on any brake
+    /// the data have not yet ruled out.
+    pub fn decel_per_mpa_upper(&self) -> f64 {
+        let b0 = self.cfg.decel_per_mpa;
+        let var = self.p[0].max(0.0) * self.e2[0] / self.e2[1];
+        (self.theta[0] + 2.0 * var.sqrt()).min(3.0 * b0)
+    }
+
     /// Deceleration with the brake off, m/s^2.
     pub fn decel_off_mps2(&self) -> f64 {
         self.theta[1]
@@ -125,9 +141,11 @@ impl BrakeModel {
             cap((p01 - k[0] * pp[1]) / lambda, 10.0),
             cap((p11 - k[1] * pp[1]) / lambda, 10.0),
         ];
-        if theta.iter().chain(&p).all(|x| x.is_finite()) {
+        let e2 = [lambda * self.e2[0] + err * err, lambda * self.e2[1] + 1.0];
+        if theta.iter().chain(&p).chain(&e2).all(|x| x.is_finite()) {
             self.theta = theta;
             self.p = p;
+            self.e2 = e2;
             self.updates = self.updates.saturating_add(1);
         }
     }
@@ -198,6 +216,12 @@ mod tests {
         }
         assert!((m.decel_per_mpa() - b).abs() < 0.03, "{m:?}");
         assert!((m.decel_off_mps2() - c).abs() < 0.08, "{m:?}");
+        // The strongest brake still possible: twice the prior (the nominal
+        // car's 0.98 and more) before any data, near the estimate after.
+        let prior = BrakeModel::new(cfg);
+        assert!((prior.decel_per_mpa_upper() - 2.0 * cfg.decel_per_mpa).abs() < 1e-12);
+        let upper = m.decel_per_mpa_upper();
+        assert!(upper > m.decel_per_mpa() && upper < b + 0.1, "{m:?}");
         // The inverse is the inverse.
         let i = m.current_for(1.5);
         assert!((m.decel_mps2(i) - 1.5).abs() < 1e-9);

@@ -17,7 +17,9 @@
 //! downgrade), so the margin is on the brake's share only.
 //!
 //! The supervisor raises the command towards the floor's current at a
-//! bounded jerk (2.5 m/s^3), the margin paying for the ramp, and at once
+//! bounded jerk (2.5 m/s^3 on the strongest brake the model has not ruled
+//! out, [`BrakeModel::decel_per_mpa_upper`]), the margin paying for the
+//! ramp, and at once
 //! only where the deceleration needed is above [`NEAR_CAPACITY`] (0.9) of
 //! what the brake can give. Engaging at the capacity share (0.8) is not
 //! being near the capacity: a ramp of `da` at jerk `j` costs about

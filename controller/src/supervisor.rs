@@ -900,8 +900,15 @@ impl Controller {
                 // jerk, from the pressure there is now (the play's position
                 // as the rising branch's current), rather than in one step;
                 // at once only where the brake is near what it can give.
+                // The jerk is bounded on the strongest brake the model
+                // has not ruled out: before the least squares have data
+                // the model is the weakest brake expected, and a ramp
+                // sized on it rose half as fast again on the nominal car
+                // (behind braking leads, where the floor takes the onset,
+                // 0.91 m/s^3 of 1 s jerk (p95) beyond what the stop needs;
+                // 0.84 so).
                 let u_now = self.backlash.rising_current_a();
-                let b = self.brake.decel_per_mpa() * self.cfg.brake.mpa_per_a;
+                let b = self.brake.decel_per_mpa_upper() * self.cfg.brake.mpa_per_a;
                 let i_floor = if f.beyond_capacity || f.near_capacity || b <= 0.0 {
                     f.i_floor_a
                 } else {
@@ -1678,7 +1685,8 @@ mod tests {
         // A weak law (K_p 0.05, no position term) behind a plan of A_max
         // 1.5 m/s^2, the radar suddenly 20 m away (a_req 2.0): the floor
         // engages and the command rises by FLOOR_JERK_MPS3 dt of
-        // deceleration a cycle.
+        // deceleration a cycle on the strongest brake the model has not
+        // ruled out.
         let run = |dist: f64| {
             let cfg = ControllerConfig {
                 a_max_mps2: 1.5,
@@ -1692,7 +1700,7 @@ mod tests {
             assert_eq!(o.state, CtrlState::Armed);
             o = c.step(&inputs(V0, lead(V0 * DT)), DT);
             assert_eq!(o.state, CtrlState::Braking);
-            let b = c.brake.decel_per_mpa() * c.cfg.brake.mpa_per_a;
+            let b = c.brake.decel_per_mpa_upper() * c.cfg.brake.mpa_per_a;
             let mut prev = o.i_cmd_a;
             let mut steps = Vec::new();
             // A closer radar jump is believed after radar_confirm_s.
