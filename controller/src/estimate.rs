@@ -24,6 +24,29 @@
 //! the brake model (never through rest: a braked car standing still is not
 //! decelerating).
 //!
+//! Taken alone, each reading carries the radar's noise (0.02 m/s) into the
+//! speed, and `K_p` turns it into 0.02 A of command a cycle, about 0.08
+//! m/s^2 on the nominal brake: in the last metres, where the pattern's
+//! deceleration is small, the feedback's swings set the stop's peak 1 s
+//! jerk (the terminal phase held 25 of the 34 worst stops behind standing
+//! leads). So below the cut-off the reading is blended half and half with
+//! the prediction `v_prev - a dt` from the same deceleration
+//! (`RADAR_SPEED_GAIN` 0.5): a complementary filter. What the pressure
+//! explains reaches the estimate at once, without lag, so the loop's phase
+//! is not given up; only what the model does not explain, its error `da`,
+//! is followed with the filter's time constant `dt (1 - K) / K`, a bias of
+//! `da dt (1 - K) / K`, while the noise falls to sqrt(K / (2 - K)) of
+//! the reading's. K = 0.5 keeps the bias within 0.02 m/s even for a model
+//! still 0.2 m/s^2 off (its prior's spread) and gives 0.58 of the noise; a
+//! smaller K trades bias for noise (0.3: 0.047 m/s, a quarter of the
+//! speed in the last centimetres, for 0.42). In the sweep, behind standing
+//! leads, K 1 / 0.5 / 0.3 gave 0.30 / 0.28 / 0.26 m/s^3 of jerk beyond the
+//! pattern (p95), the stop error and the roll after the stop unchanged.
+//! At rest (`2 v_stopped_mps` and below), and where
+//! reading and prediction differ by more than `RADAR_SPEED_GATE_MPS`, the
+//! reading is taken as it stands: standing still and rolling back are seen
+//! at once.
+//!
 //! The lead's stop point, seen from our bumper, is `d + v_lead^2 / 2 a_lead`
 //! while it brakes (just `d` once it has stopped); it is where the stop is
 //! planned to and what the position feedback and the safety floor measure
@@ -43,6 +66,16 @@ use crate::supervisor::LeadInput;
 /// The oldest a radar reading is carried forward from, s: two of its
 /// 50 ms periods; an older one is stale for the node anyway.
 const MAX_READING_AGE_S: f64 = 0.1;
+
+/// Share of the radar's reading in the own speed below the cut-off, the
+/// rest the prediction from the last estimate and the pressure (see the
+/// module doc for the choice).
+const RADAR_SPEED_GAIN: f64 = 0.5;
+
+/// A reading further than this from the prediction is taken as it stands,
+/// m/s: five of the radar's 0.02 m/s of noise; beyond it the prediction is
+/// what is wrong.
+const RADAR_SPEED_GATE_MPS: f64 = 0.1;
 
 /// Where the own speed came from this cycle.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
@@ -335,7 +368,20 @@ impl Estimator {
                     read
                 };
                 self.v_radar_read_mps = read;
-                (carried.clamp(-cut, cut), SpeedSource::Radar)
+                // Blended with the speed the last estimate and the
+                // pressure predict (see the module doc); at rest, and where
+                // the two disagree by more than noise, the reading alone.
+                let pred = prev.v_mps - a * dt;
+                let blend = carried > 2.0 * cfg.v_stopped_mps
+                    && prev.v_mps > 0.0
+                    && pred > 0.0
+                    && (carried - pred).abs() <= RADAR_SPEED_GATE_MPS;
+                let v = if blend {
+                    pred + RADAR_SPEED_GAIN * (carried - pred)
+                } else {
+                    carried
+                };
+                (v.clamp(-cut, cut), SpeedSource::Radar)
             }
             (Some(_), None, _, _) if prev.v_mps.is_finite() => {
                 let a = slowing_mps2(prev.decel_mps2);
@@ -501,9 +547,12 @@ mod tests {
         // in 0.1 s): 1 m/s^2 again.
         let e = est.update(&cfg, Some(0.0), aged(19.85, -0.5, 0.04), true, None, DT);
         assert!((e.v_mps - 0.46).abs() < 1e-9, "{e:?}");
-        // An age beyond two radar periods is not believed to be that old.
+        // An age beyond two radar periods is not believed to be that old:
+        // 0.4 - 0.1, blended half and half with the prediction, 0.46 - 0.1.
         let e = est.update(&cfg, Some(0.0), aged(19.8, -0.4, 5.0), true, Some(1.0), DT);
-        assert!((e.v_mps - (0.4 - MAX_READING_AGE_S)).abs() < 1e-9, "{e:?}");
+        let carried = 0.4 - MAX_READING_AGE_S;
+        let expected = 0.36 + RADAR_SPEED_GAIN * (carried - 0.36);
+        assert!((e.v_mps - expected).abs() < 1e-9, "{e:?}");
         // A braked car standing still is not carried through rest into
         // rolling back (the pressure does not decelerate a standing car).
         let e = est.update(
@@ -518,6 +567,55 @@ mod tests {
         // Nor is a car rolling back made to roll faster.
         let e = est.update(&cfg, Some(0.0), aged(19.8, 0.1, 0.05), true, Some(1.0), DT);
         assert!((e.v_mps + 0.1).abs() < 1e-9, "{e:?}");
+    }
+
+    #[test]
+    fn below_the_cut_off_the_radar_noise_is_halved_and_a_real_change_is_not() {
+        // A car braking at 1 m/s^2 from the cut-off to 0.2 m/s behind a
+        // stopped lead, the radar's closing speed with 0.02 m/s of noise
+        // (a fixed pseudo-random sequence): the estimate's error against
+        // the true speed has less than 0.7 of the readings' spread (the
+        // gain 0.5 gives sqrt(1/3) = 0.58) and no bias beyond 0.01 m/s.
+        let cfg = ControllerConfig::default();
+        let mut est = Estimator::new();
+        let mut v = cfg.v_sensor_min_mps + 0.05;
+        est.update(&cfg, Some(v), lead(5.0, -v), true, Some(1.0), DT);
+        let mut seed: u64 = 0x9e37_79b9_7f4a_7c15;
+        let mut noise = || {
+            // Sum of 12 uniforms: near normal, unit variance.
+            (0..12)
+                .map(|_| {
+                    seed ^= seed << 13;
+                    seed ^= seed >> 7;
+                    seed ^= seed << 17;
+                    (seed >> 11) as f64 / (1u64 << 53) as f64
+                })
+                .sum::<f64>()
+                - 6.0
+        };
+        let (mut raw2, mut est2, mut bias, mut n) = (0.0, 0.0, 0.0, 0.0);
+        let mut d = 5.0;
+        while v > 0.2 {
+            v -= DT;
+            d -= v * DT;
+            let r = 0.02 * noise();
+            let e = est.update(&cfg, Some(0.0), lead(d, -(v + r)), true, Some(1.0), DT);
+            assert_eq!(e.v_source, SpeedSource::Radar);
+            raw2 += r * r;
+            est2 += (e.v_mps - v).powi(2);
+            bias += e.v_mps - v;
+            n += 1.0;
+        }
+        assert!(n >= 5.0);
+        let ratio = (est2 / raw2).sqrt();
+        assert!(ratio < 0.7, "{ratio}");
+        assert!((bias / n).abs() < 0.01, "{}", bias / n);
+        // A reading 0.3 m/s off what the pressure predicts is believed at
+        // once (the prediction is what is wrong); at rest the reading alone.
+        let e = est.update(&cfg, Some(0.0), lead(d, -(v + 0.3)), true, Some(1.0), DT);
+        assert!((e.v_mps - (v + 0.3)).abs() < 1e-9, "{e:?}");
+        let e = est.update(&cfg, Some(0.0), lead(d, -0.05), true, Some(0.0), DT);
+        assert!((e.v_mps - 0.05).abs() < 1e-9, "{e:?}");
     }
 
     #[test]
