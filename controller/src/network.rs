@@ -48,8 +48,13 @@ pub struct Forward {
 /// dy/dW, in the same shape as the network.
 pub type Gradient = Network;
 
+/// The logistic function. Its exp is the `libm` crate's, computed in plain
+/// IEEE arithmetic: glibc's dispatches on the CPU (an FMA variant where the
+/// CPU has it), and the two differ in the last bit now and then, so a log
+/// recorded on an ECU without FMA did not replay byte for byte on a
+/// workstation with it (`daemon/tests/portable_math.rs`).
 fn sigmoid(z: f64) -> f64 {
-    1.0 / (1.0 + (-z).exp())
+    1.0 / (1.0 + libm::exp(-z))
 }
 
 impl Network {

@@ -132,9 +132,11 @@ impl Actuator {
         } else {
             self.params.tau_fall_s
         };
-        // Exact discretisation of the first-order lag.
+        // Exact discretisation of the first-order lag (libm's exp, the
+        // same bits on every CPU, like the controller's: the experiments'
+        // figures do not depend on the machine).
         let k = if tau > 0.0 {
-            1.0 - (-dt_s / tau).exp()
+            1.0 - libm::exp(-dt_s / tau)
         } else {
             1.0
         };
