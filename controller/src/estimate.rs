@@ -25,11 +25,11 @@
 //! decelerating).
 //!
 //! Taken alone, each reading carries the radar's noise (0.02 m/s) into the
-//! speed, and `K_p` turns it into 0.02 A of command a cycle, about 0.08
-//! m/s^2 on the nominal brake: in the last metres, where the pattern's
-//! deceleration is small, the feedback's swings set the stop's peak 1 s
-//! jerk (the terminal phase held 25 of the 34 worst stops behind standing
-//! leads). So below the cut-off the reading is blended half and half with
+//! speed, and `K_p` turns it into 0.02 A of command a cycle, about 0.06
+//! m/s^2 on the nominal brake (3 MPa/A, 0.98 m/s^2 per MPa): in the last
+//! metres, where the pattern's deceleration is small, the feedback's
+//! swings set the stop's peak 1 s jerk (25 of the 34 worst stops behind
+//! standing leads peaked in their last 1.5 s). So below the cut-off the reading is blended half and half with
 //! the prediction `v_prev - a dt` from the same deceleration
 //! (`RADAR_SPEED_GAIN` 0.5): a complementary filter. What the pressure
 //! explains reaches the estimate at once, without lag, so the loop's phase
@@ -570,7 +570,7 @@ mod tests {
     }
 
     #[test]
-    fn below_the_cut_off_the_radar_noise_is_halved_and_a_real_change_is_not() {
+    fn below_the_cut_off_the_radar_noise_is_filtered_and_a_real_change_is_not() {
         // A car braking at 1 m/s^2 from the cut-off to 0.2 m/s behind a
         // stopped lead, the radar's closing speed with 0.02 m/s of noise
         // (a fixed pseudo-random sequence): the estimate's error against

@@ -34,9 +34,12 @@ fn felbrake_imports_no_cpu_dispatched_math_routine() {
     let found: Vec<&String> = imported
         .iter()
         .filter(|n| {
+            // `exp`, `expf`, `exp@GLIBC_2.29`; and `erf` is not `er` + f.
             let base = n.split('@').next().unwrap_or(n);
-            let base = base.strip_suffix('f').unwrap_or(base);
             DISPATCHED.contains(&base)
+                || base
+                    .strip_suffix('f')
+                    .is_some_and(|b| DISPATCHED.contains(&b))
         })
         .collect();
     assert!(
