@@ -359,19 +359,12 @@ impl Estimator {
                     None => prev.decel_mps2,
                 };
                 let a = slowing_mps2(a);
-                // Braking slows a car to rest, never through it: a car that
-                // stands, braked, is not rolling back by what the pressure
-                // would decelerate it by.
-                let carried = if read > 0.0 {
-                    (read - a * reading_age_s(&l)).max(0.0)
-                } else {
-                    read
-                };
+                let carried = carried_mps(read, a, reading_age_s(&l));
                 self.v_radar_read_mps = read;
                 // Blended with the speed the last estimate and the
                 // pressure predict (see the module doc); at rest, and where
                 // the two disagree by more than noise, the reading alone.
-                let pred = prev.v_mps - a * dt;
+                let pred = carried_mps(prev.v_mps, a, dt);
                 let blend = carried > 2.0 * cfg.v_stopped_mps
                     && prev.v_mps > 0.0
                     && pred > 0.0
@@ -384,13 +377,8 @@ impl Estimator {
                 (v.clamp(-cut, cut), SpeedSource::Radar)
             }
             (Some(_), None, _, _) if prev.v_mps.is_finite() => {
-                let a = slowing_mps2(prev.decel_mps2);
-                let v = if prev.v_mps >= 0.0 {
-                    (prev.v_mps - a * dt).clamp(0.0, cut)
-                } else {
-                    prev.v_mps.max(-cut)
-                };
-                (v, SpeedSource::Odometry)
+                let v = carried_mps(prev.v_mps, slowing_mps2(prev.decel_mps2), dt);
+                (v.clamp(-cut, cut), SpeedSource::Odometry)
             }
             _ => (f64::NAN, SpeedSource::None),
         };
@@ -500,6 +488,18 @@ fn slowing_mps2(decel_mps2: f64) -> f64 {
     }
 }
 
+/// A speed carried forward over `t_s` by a deceleration `a_mps2 >= 0`
+/// (dead reckoning). Braking slows a car to rest, never through it: a car
+/// that stands, braked, is not rolling back by what the pressure would
+/// decelerate it by, and one rolling back is carried as it is.
+fn carried_mps(v_mps: f64, a_mps2: f64, t_s: f64) -> f64 {
+    if v_mps > 0.0 {
+        (v_mps - a_mps2 * t_s).max(0.0)
+    } else {
+        v_mps
+    }
+}
+
 /// A reading's age, bounded (0 when not known).
 fn reading_age_s(l: &LeadInput) -> f64 {
     if l.age_s.is_finite() {
@@ -520,6 +520,14 @@ mod tests {
     use super::*;
 
     const DT: f64 = 0.1;
+
+    #[test]
+    fn dead_reckoning_slows_to_rest_and_not_through_it() {
+        assert!((carried_mps(1.0, 2.0, DT) - 0.8).abs() < 1e-12);
+        assert_eq!(carried_mps(0.1, 2.0, DT), 0.0);
+        assert_eq!(carried_mps(0.0, 2.0, DT), 0.0);
+        assert_eq!(carried_mps(-0.2, 2.0, DT), -0.2);
+    }
 
     fn lead(d: f64, v_rel: f64) -> Option<LeadInput> {
         Some(LeadInput {
