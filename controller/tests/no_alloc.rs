@@ -1,10 +1,13 @@
 //! `Controller::step` never allocates, in any state or path: a counting
-//! global allocator watches a run through every state.
+//! global allocator watches a run through every state. Only this test's
+//! thread is counted: the test harness's own thread allocates when it likes
+//! (seen once in CI: 4 allocations, none of them the controller's).
 
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
 use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::cell::Cell;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
 use controller::{
     Controller, ControllerConfig, CtrlState, DriverInputs, FaultCode, Inputs, LeadInput, Network,
@@ -12,13 +15,19 @@ use controller::{
 
 struct Counting;
 
-static ARMED: AtomicBool = AtomicBool::new(false);
+thread_local! {
+    static ARMED: Cell<bool> = const { Cell::new(false) };
+}
 static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+
+fn armed() -> bool {
+    ARMED.try_with(Cell::get).unwrap_or(false)
+}
 
 // SAFETY: forwards to the system allocator unchanged; only counts.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if ARMED.load(Ordering::Relaxed) {
+        if armed() {
             ALLOCS.fetch_add(1, Ordering::Relaxed);
         }
         // SAFETY: same contract as ours.
@@ -29,7 +38,7 @@ unsafe impl GlobalAlloc for Counting {
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if ARMED.load(Ordering::Relaxed) {
+        if armed() {
             ALLOCS.fetch_add(1, Ordering::Relaxed);
         }
         // SAFETY: same contract as ours.
@@ -78,7 +87,7 @@ fn step_never_allocates() {
     });
     let updates_before = c.updates();
 
-    ARMED.store(true, Ordering::SeqCst);
+    ARMED.set(true);
     let mut t = 0.0;
     let mut pos = 0.0;
     for _ in 0..200 {
@@ -101,7 +110,7 @@ fn step_never_allocates() {
     c.reset();
     c.step(&inputs(v0, 8.0), 0.1);
     c.step(&inputs(v0, 8.0), 0.1); // infeasible
-    ARMED.store(false, Ordering::SeqCst);
+    ARMED.set(false);
 
     assert_eq!(ALLOCS.load(Ordering::SeqCst), 0, "allocations inside step");
     assert_eq!(
