@@ -47,10 +47,21 @@ fn the_papers_claims_hold_and_the_report_is_written() {
         );
     }
 
+    // Issue 13 on the paper's scenarios: each has learning on against off
+    // and the PID, learning does not make the stop rougher, FEL tracks
+    // better than the PID.
+    let targets = report::learning_targets(&r);
+    assert_eq!(targets.len(), 5);
+    for t in &targets {
+        assert!(t.peak_jerk_off_mps3 > 0.0, "{t:?}");
+        assert!(t.jerk_holds && t.rms_holds, "{t:?}");
+    }
+
     let dir = tempfile::tempdir().unwrap();
     report::write_paper(&r, dir.path(), "test").unwrap();
     let md = std::fs::read_to_string(dir.path().join("REPORT.md")).unwrap();
     assert!(md.contains("## The paper's claims and ours"));
+    assert!(md.contains("## Targets on the paper's scenarios"));
     for fig in [
         "fig8_step1",
         "fig9_step2",

@@ -441,15 +441,7 @@ fn fel_after_step1(
         ("adaptation", "downgrade3", false),
     ];
     for (exp, name, learning) in cases {
-        let sc = with_law(&mode.apply(builtin(name)?), ControlLaw::Fel, learning);
-        let (t, _) = run_trial(
-            exp,
-            mode,
-            &sc,
-            Controller::with_network(sc.controller, w2),
-            ControlLaw::Fel,
-            1,
-        );
+        let t = fel_trial(exp, mode, name, w2, learning)?;
         progress(&format!(
             "[{m}] {name} learning {}: {}, stop error {:+.3} m, final speed {:.2} km/h",
             if learning { "on" } else { "off" },
@@ -466,6 +458,51 @@ fn fel_after_step1(
     Ok((w1, w2))
 }
 
+/// One FEL trial of the built-in scenario `name` from the weights `net`.
+fn fel_trial(
+    exp: &str,
+    mode: Mode,
+    name: &str,
+    net: Network,
+    learning: bool,
+) -> Result<Trial, ScenarioError> {
+    let sc = with_law(&mode.apply(builtin(name)?), ControlLaw::Fel, learning);
+    let ctrl = Controller::with_network(sc.controller, net);
+    Ok(run_trial(exp, mode, &sc, ctrl, ControlLaw::Fel, 1).0)
+}
+
+/// The experiment name of [`learning_counterparts`]'s trials.
+pub const COUNTERPART: &str = "learning on against off";
+
+/// With felbrake's controller, the trials the paper's sequence runs with
+/// learning on or off only, run the other way too (step 2 off from the
+/// step-1 weights, the generalisation cases on from the step-2 weights), so
+/// that every scenario has learning on against off: whether learning makes
+/// the stop rougher (issue 13's check, the 10 ms peak jerk within 1.5 times
+/// of learning off).
+fn learning_counterparts(
+    w1: Network,
+    w2: Network,
+    trials: &mut Vec<Trial>,
+    progress: &mut impl FnMut(&str),
+) -> Result<(), ScenarioError> {
+    for (name, net, learning) in [
+        ("step2", w1, false),
+        ("gen_20kph_0.2g", w2, true),
+        ("gen_30kph_0.15g", w2, true),
+    ] {
+        let t = fel_trial(COUNTERPART, Mode::Felbrake, name, net, learning)?;
+        progress(&format!(
+            "[felbrake] {name} learning {}: stop error {:+.3} m, peak jerk {:.2} m/s^3",
+            if learning { "on" } else { "off" },
+            t.metrics.stop_error_m,
+            t.metrics.peak_jerk_mps3
+        ));
+        trials.push(t);
+    }
+    Ok(())
+}
+
 /// Runs the paper's experiments (FEL as in the paper, and with felbrake's
 /// cut-off handling) and the baselines. `progress` is called with a line
 /// for each finished trial.
@@ -476,6 +513,7 @@ pub fn paper(
     let mut trials = Vec::new();
     let (_, paper_w2) = fel_sequence(Mode::Paper, o, &mut trials, &mut progress)?;
     let (w1, w2) = fel_sequence(Mode::Felbrake, o, &mut trials, &mut progress)?;
+    learning_counterparts(w1, w2, &mut trials, &mut progress)?;
 
     // The PID baseline, tuned once on the nominal car (step 2).
     let step2 = builtin("step2")?;

@@ -515,7 +515,8 @@ pub fn write_paper(
 ) -> Result<Vec<Claim>, std::io::Error> {
     std::fs::create_dir_all(dir)?;
     let claims = claims(r);
-    let summary = serde_json::json!({ "felbrake_version": env!("CARGO_PKG_VERSION"), "pid_tuning": r.pid, "claims": claims, "trials": r.trials });
+    let targets = learning_targets(r);
+    let summary = serde_json::json!({ "felbrake_version": env!("CARGO_PKG_VERSION"), "pid_tuning": r.pid, "claims": claims, "learning_targets": targets, "trials": r.trials });
     std::fs::write(
         dir.join("summary.json"),
         serde_json::to_string_pretty(&summary).map_err(std::io::Error::other)?,
@@ -528,6 +529,7 @@ pub fn write_paper(
     md_step1(&mut md, r);
     md_baselines(&mut md, r);
     md_downgrade(&mut md, r);
+    md_learning_targets(&mut md, &targets);
     md_trials(&mut md, r);
     md_figures(&mut md, &figs);
     md_differences(&mut md);
@@ -667,6 +669,104 @@ fn md_downgrade(md: &mut String, r: &PaperResults) {
                 "does not stop"
             },
             fb.metrics.stop_error_m
+        );
+    }
+}
+
+/// The scenarios of issue 13's check on the paper's runs.
+const TARGET_SCENARIOS: [&str; 5] = [
+    "step2",
+    "gen_20kph_0.2g",
+    "gen_30kph_0.15g",
+    "mass_plus200",
+    "downgrade3",
+];
+
+/// Largest ratio of the 10 ms peak jerk, learning on against off, that
+/// issue 13 allows.
+const JERK_RATIO_MAX: f64 = 1.5;
+
+/// One scenario of issue 13's check on the paper's runs, with felbrake's
+/// controller: FEL learning on against off, and against the tuned PID.
+#[derive(Debug, Clone, Serialize)]
+pub struct LearningTarget {
+    /// The scenario.
+    pub scenario: String,
+    /// 10 ms peak jerk with learning on, m/s^3.
+    pub peak_jerk_on_mps3: f64,
+    /// The same with learning off, m/s^3.
+    pub peak_jerk_off_mps3: f64,
+    /// RMS velocity error with learning on, m/s.
+    pub rms_v_error_on_mps: f64,
+    /// The same with learning off, m/s.
+    pub rms_v_error_off_mps: f64,
+    /// The tuned PID's RMS velocity error, m/s.
+    pub rms_v_error_pid_mps: f64,
+    /// The peak jerk with learning on is within [`JERK_RATIO_MAX`] times
+    /// of learning off.
+    pub jerk_holds: bool,
+    /// The RMS velocity error with learning on is below the PID's.
+    pub rms_holds: bool,
+}
+
+/// Issue 13's check for each of [`TARGET_SCENARIOS`] that has all three
+/// runs.
+pub fn learning_targets(r: &PaperResults) -> Vec<LearningTarget> {
+    TARGET_SCENARIOS
+        .iter()
+        .filter_map(|&sc| {
+            let pick = |law: &str, learning: bool| {
+                r.trials.iter().find(|t| {
+                    t.mode == Mode::Felbrake
+                        && t.scenario == sc
+                        && t.law.name() == law
+                        && t.learning == learning
+                })
+            };
+            let (on, off, pid) = (pick("FEL", true)?, pick("FEL", false)?, pick("PID", false)?);
+            let (on, off, pid) = (&on.metrics, &off.metrics, &pid.metrics);
+            Some(LearningTarget {
+                scenario: sc.into(),
+                peak_jerk_on_mps3: on.peak_jerk_mps3,
+                peak_jerk_off_mps3: off.peak_jerk_mps3,
+                rms_v_error_on_mps: on.rms_v_error_mps,
+                rms_v_error_off_mps: off.rms_v_error_mps,
+                rms_v_error_pid_mps: pid.rms_v_error_mps,
+                jerk_holds: on.peak_jerk_mps3 <= JERK_RATIO_MAX * off.peak_jerk_mps3,
+                rms_holds: on.rms_v_error_mps < pid.rms_v_error_mps,
+            })
+        })
+        .collect()
+}
+
+/// Issue 13's targets on the paper's scenarios: learning must not make the
+/// stop rougher, and FEL must track better than the tuned PID.
+fn md_learning_targets(md: &mut String, targets: &[LearningTarget]) {
+    let _ = writeln!(
+        md,
+        "\n## Targets on the paper's scenarios (felbrake's controller)\n\n\
+         Learning on against off, each from the same weights (step 2 from step 1's, the rest from step 2's; the runs the \
+         paper's sequence has only one way are run the other way too, experiment \"{}\" in `summary.json`): the 10 ms peak \
+         jerk with learning on within {JERK_RATIO_MAX} times of learning off, and the RMS velocity error with learning on below \
+         the tuned PID's.\n\n\
+         | scenario | 10 ms peak jerk, learning on, m/s³ | off | on / off | within {JERK_RATIO_MAX}x | RMS v error, learning on, m/s | off | PID | below the PID's |\n\
+         |---|---|---|---|---|---|---|---|---|",
+        super::COUNTERPART
+    );
+    let yes = |b: bool| if b { "met" } else { "**not met**" };
+    for t in targets {
+        let _ = writeln!(
+            md,
+            "| {} | {:.2} | {:.2} | {:.2} | {} | {:.3} | {:.3} | {:.3} | {} |",
+            t.scenario,
+            t.peak_jerk_on_mps3,
+            t.peak_jerk_off_mps3,
+            t.peak_jerk_on_mps3 / t.peak_jerk_off_mps3,
+            yes(t.jerk_holds),
+            t.rms_v_error_on_mps,
+            t.rms_v_error_off_mps,
+            t.rms_v_error_pid_mps,
+            yes(t.rms_holds)
         );
     }
 }
