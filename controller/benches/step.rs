@@ -1,7 +1,9 @@
 //! One `Controller::step` with learning on, in Braking, the radar closing
 //! as the car moves (estimate, re-anchoring, floor, terminal phase all run);
 //! and the network's
-//! forward pass alone for reference.
+//! forward pass alone for reference; and the plan of least jerk
+//! ([`controller::trapezoid`]), which a cycle that re-plans behind a lead
+//! braking hard adds to the step.
 
 use controller::{Controller, ControllerConfig, DriverInputs, Inputs, LeadInput, PatternPoint};
 use criterion::{Criterion, criterion_group, criterion_main};
@@ -59,6 +61,16 @@ fn bench(c: &mut Criterion) {
     };
     c.bench_function("network_forward", |b| {
         b.iter(|| black_box(ctrl.feedforward_a(black_box(&p))));
+    });
+    c.bench_function("trapezoid_new", |b| {
+        b.iter(|| {
+            black_box(controller::trapezoid::Trapezoid::new(
+                black_box(16.7),
+                0.3,
+                black_box(70.0),
+                2.3,
+            ))
+        });
     });
 }
 

@@ -45,6 +45,10 @@ use crate::estimate::Estimate;
 /// Smallest distance `a_req` is computed over, m.
 const R_MIN_M: f64 = 0.05;
 
+/// The most jerk the safety floor rises with when the brake is not near
+/// its capacity, m/s^3 (ISO 15622's limit, 2.5 m/s^3 averaged over 1 s).
+pub const FLOOR_JERK_MPS3: f64 = 2.5;
+
 /// Share of the brake's capacity above which the floor's current is applied
 /// at once rather than ramped (see the module doc).
 pub const NEAR_CAPACITY: f64 = 0.9;

@@ -17,7 +17,8 @@
 //! cut-off, the gap, where a braking lead will stop), [`plan`] (the pattern
 //! re-anchored to the measured distance, re-planned when the stop point
 //! moves), [`segment`] (the minimum-jerk stop from a moving state),
-//! [`brake_model`] (the brake's
+//! [`trapezoid`] (the stop of least jerk where that one needs more
+//! deceleration than the limit), [`brake_model`] (the brake's
 //! inverse, learned online), [`floor`] (a safety floor independent of the
 //! network), [`stop`] (the terminal phase and Holding on evidence),
 //! [`backlash`] (the inverse of the actuator's hysteresis), [`law`] and
@@ -63,6 +64,7 @@ pub mod stop;
 mod supervisor;
 #[cfg(test)]
 mod testing;
+pub mod trapezoid;
 
 pub use can_defs::{CtrlState, FaultCode};
 pub use config::{ConfigError, ControlLaw, ControllerConfig, G_MPS2, NetworkConfig};

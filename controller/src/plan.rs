@@ -28,6 +28,15 @@
 //!   whose corrections are the jerk the pattern was meant to avoid.
 //!   Behind a standing lead the stop point moves only by odometry's errors
 //!   and is not re-planned for.
+//! - Where the minimum-jerk stop needs a deceleration beyond the limit (a
+//!   lead braking hard, its stop point seen late), the stop of least jerk
+//!   within the limit is planned instead ([`crate::trapezoid`]: the
+//!   deceleration ramped at a constant jerk to the limit, held, released),
+//!   if its jerk is no more than the safety floor's own onset; only where
+//!   no such stop reaches the point is the plan `short`, and the floor's
+//!   constant deceleration takes the stop. On the sweep, behind braking
+//!   leads, that was the largest share of the 1 s jerk beyond what the
+//!   stop needs: p95 0.84 m/s^3 with the floor, 0.30 with this.
 //! - Throughout, the pattern is re-anchored to the measured distance: its
 //!   clock `tau` is the pattern time whose remaining distance
 //!   `r_d(tau) = L_s - s_d(tau)` equals the measured `r` to the stop point,
@@ -61,8 +70,10 @@
 //! floor ([`crate::floor`]) brakes harder than the plan.
 
 use crate::config::ControllerConfig;
+use crate::floor::FLOOR_JERK_MPS3;
 use crate::pattern::{Pattern, PatternError, PatternPoint};
 use crate::segment::Segment;
+use crate::trapezoid::Trapezoid;
 
 /// The shape of the stop being followed.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -71,6 +82,9 @@ pub enum Shape {
     MinJerk(Pattern),
     /// The minimum-jerk stop from a moving state ([`crate::segment`]).
     FromState(Segment),
+    /// The stop of least jerk within the deceleration limit, where the
+    /// minimum-jerk stop needs more ([`crate::trapezoid`]).
+    Bounded(Trapezoid),
 }
 
 impl Shape {
@@ -79,6 +93,7 @@ impl Shape {
         match self {
             Shape::MinJerk(p) => p.at(t_s),
             Shape::FromState(s) => s.at(t_s),
+            Shape::Bounded(t) => t.at(t_s),
         }
     }
     /// Speed at the start, m/s.
@@ -86,6 +101,7 @@ impl Shape {
         match self {
             Shape::MinJerk(p) => p.v_in_mps(),
             Shape::FromState(s) => s.v0_mps(),
+            Shape::Bounded(t) => t.v0_mps(),
         }
     }
     /// The largest deceleration on the way, m/s^2 (the paper's `A_max`).
@@ -93,6 +109,7 @@ impl Shape {
         match self {
             Shape::MinJerk(p) => p.a_max_mps2(),
             Shape::FromState(s) => s.peak_decel_mps2(),
+            Shape::Bounded(t) => t.peak_decel_mps2(),
         }
     }
     /// Travel distance to the stop point, m.
@@ -100,6 +117,7 @@ impl Shape {
         match self {
             Shape::MinJerk(p) => p.l_s_m(),
             Shape::FromState(s) => s.l_m(),
+            Shape::Bounded(t) => t.l_m(),
         }
     }
     /// The constant-speed period at the start, s (none from a moving
@@ -107,7 +125,7 @@ impl Shape {
     pub fn t0_s(&self) -> f64 {
         match self {
             Shape::MinJerk(p) => p.t0_s(),
-            Shape::FromState(_) => 0.0,
+            Shape::FromState(_) | Shape::Bounded(_) => 0.0,
         }
     }
     /// Time to rest, s.
@@ -115,6 +133,7 @@ impl Shape {
         match self {
             Shape::MinJerk(p) => p.duration_s(),
             Shape::FromState(s) => s.duration_s(),
+            Shape::Bounded(t) => t.duration_s(),
         }
     }
 }
@@ -173,6 +192,15 @@ fn decel_limits(
     Ok((comfort, cfg.a_emergency_mps2.min(cap).max(comfort)))
 }
 
+/// The stop of least jerk within `a_limit` ([`Trapezoid`]), where its jerk
+/// is no more than the safety floor's own onset
+/// ([`FLOOR_JERK_MPS3`]): a stop that needs more is left to the floor,
+/// whose constant deceleration, the least peak that stops at the point,
+/// leaves more of the brake in hand for a stop point still coming closer.
+fn least_jerk(v_mps: f64, decel_mps2: f64, r_m: f64, a_limit: f64) -> Option<Trapezoid> {
+    Trapezoid::new(v_mps, decel_mps2, r_m, a_limit).filter(|t| t.jerk_mps3() <= FLOOR_JERK_MPS3)
+}
+
 impl Plan {
     /// Plans the stop from speed `v_mps` over `r_m` to the stop point, with
     /// the brake able to give at most `capacity_mps2`.
@@ -196,6 +224,15 @@ impl Plan {
             Err(PatternError::Infeasible {
                 a_required_mps2, ..
             }) => {
+                // Beyond the limit the stop from the moving state (which
+                // needs less than the paper's pattern, having no T0), or
+                // the least jerk within the limit, if either reaches the
+                // point at all.
+                if a_required_mps2 > a_limit
+                    && let Ok(p) = Plan::from_state(cfg, v_mps, 0.0, r_m, capacity_mps2)
+                {
+                    return Ok(p);
+                }
                 let (a, l, short) = if a_required_mps2 <= a_limit {
                     (a_required_mps2, r_m, false)
                 } else {
@@ -216,7 +253,10 @@ impl Plan {
         // Plan::new with no capacity limit is the paper's plan, except that
         // beyond the emergency limit the paper has no stop to offer.
         let plan = Plan::new(cfg, v_mps, l_s_m, f64::INFINITY)?;
-        if plan.short {
+        // Nor a stop of another shape: beyond the emergency limit
+        // `Plan::new` offers the stop from the moving state or the least
+        // jerk within the limit, which are felbrake's, not the paper's.
+        if plan.short || !matches!(plan.pattern, Shape::MinJerk(_)) {
             return Err(PlanError::Pattern(PatternError::Infeasible {
                 a_max_mps2: cfg.a_emergency_mps2,
                 a_required_mps2: Pattern::required_a_max(v_mps, l_s_m),
@@ -237,17 +277,33 @@ impl Plan {
         capacity_mps2: f64,
     ) -> Result<Self, PlanError> {
         let (_, a_limit) = decel_limits(cfg, r_m, capacity_mps2)?;
-        let seg = Segment::new(v_mps, decel_mps2, r_m)
-            .filter(|s| s.peak_decel_mps2() <= a_limit)
-            .ok_or(PlanError::NoSmoothStop(a_limit))?;
-        Ok(Plan {
-            pattern: Shape::FromState(seg),
+        if let Some(seg) =
+            Segment::new(v_mps, decel_mps2, r_m).filter(|s| s.peak_decel_mps2() <= a_limit)
+        {
+            return Ok(Plan {
+                pattern: Shape::FromState(seg),
+                t_s: 0.0,
+                short: false,
+                raised: seg.peak_decel_mps2() > cfg.a_max_mps2,
+                s_start_m: 0.0,
+                lead_moving: false,
+            });
+        }
+        least_jerk(v_mps, decel_mps2, r_m, a_limit)
+            .map(|t| Self::bounded(cfg, t))
+            .ok_or(PlanError::NoSmoothStop(a_limit))
+    }
+
+    /// The plan that follows the stop of least jerk `t`.
+    fn bounded(cfg: &ControllerConfig, t: Trapezoid) -> Self {
+        Plan {
+            pattern: Shape::Bounded(t),
             t_s: 0.0,
             short: false,
-            raised: seg.peak_decel_mps2() > cfg.a_max_mps2,
+            raised: t.peak_decel_mps2() > cfg.a_max_mps2,
             s_start_m: 0.0,
             lead_moving: false,
-        })
+        }
     }
 
     /// The plan, marked as made for a lead still moving (`moving`).
@@ -458,7 +514,47 @@ mod tests {
     fn a_max_is_capped_by_the_brake_capacity() {
         let cfg = ControllerConfig::default();
         // A brake that gives 2 m/s^2 at most: A_max at most 0.8 of that.
+        // The paper's pattern would need more over 40 m; the stop from the
+        // moving state, or the least jerk within the share, stops there.
         let p = Plan::new(&cfg, V0, 40.0, 2.0).unwrap();
+        assert!(p.pattern.a_max_mps2() <= cfg.a_capacity_share * 2.0 + 1e-12);
+        assert!(!p.short && (p.pattern.l_s_m() - 40.0).abs() < 1e-6);
+        // Over 20 m only a stop past the point stays within it (a step to
+        // 1.6 m/s^2 needs 21.7 m): short, the floor brakes harder.
+        let p = Plan::new(&cfg, V0, 20.0, 2.0).unwrap();
         assert!((p.pattern.a_max_mps2() - cfg.a_capacity_share * 2.0).abs() < 1e-12);
+        assert!(p.short);
+    }
+
+    #[test]
+    fn the_papers_plan_is_the_papers_pattern_or_none() {
+        let cfg = ControllerConfig::default();
+        let mut other_shapes = 0;
+        for l in (10..=60).map(f64::from) {
+            let plan = Plan::new(&cfg, 16.7, l, f64::INFINITY).unwrap();
+            let papers = !plan.short && matches!(plan.pattern, Shape::MinJerk(_));
+            other_shapes += usize::from(!papers && !plan.short);
+            assert_eq!(Plan::paper(&cfg, 16.7, l).is_ok(), papers, "{l} m");
+        }
+        // The distances where only felbrake's stops reach the point exist.
+        assert!(other_shapes > 0);
+    }
+
+    #[test]
+    fn beyond_the_limit_the_least_jerk_within_it() {
+        let cfg = ControllerConfig::default();
+        // From 16.7 m/s over 70 m with 2.3 m/s^2 allowed: the minimum-jerk
+        // stop would need about 4 m/s^2 (no Segment), the stop of least jerk
+        // within the limit plateaus at it, at about 2 m/s^3.
+        let p = Plan::from_state(&cfg, 16.7, 0.0, 70.0, 2.3 / cfg.a_capacity_share).unwrap();
+        let Shape::Bounded(t) = p.pattern else {
+            panic!("{:?}", p.pattern)
+        };
+        assert!((t.peak_decel_mps2() - 2.3).abs() < 1e-9 && !p.short);
+        assert!(t.jerk_mps3() <= FLOOR_JERK_MPS3);
+        assert!((p.pattern.at(p.pattern.duration_s()).s_m - 70.0).abs() < 1e-6);
+        // Where even that needs a steeper onset than the floor's own (65 m:
+        // about 4.4 m/s^3), none: the floor takes the stop.
+        assert!(Plan::from_state(&cfg, 16.7, 0.0, 65.0, 2.3 / cfg.a_capacity_share).is_err());
     }
 }

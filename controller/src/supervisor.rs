@@ -33,7 +33,7 @@ use crate::backlash::Backlash;
 use crate::brake_model::BrakeModel;
 use crate::config::{ControlLaw, ControllerConfig};
 use crate::estimate::{Estimate, Estimator, GapSource, SpeedSource};
-use crate::floor::{FloorInput, FloorOut, floor};
+use crate::floor::{FLOOR_JERK_MPS3, FloorInput, FloorOut, floor};
 use crate::guard::guard;
 use crate::law::{self, PidState};
 use crate::network::Network;
@@ -79,10 +79,6 @@ const V_SCALE_SLACK_MPS: f64 = 0.3;
 /// the brake model comes to know it, before the pattern is planned again
 /// while still in T0.
 const OVER_CAPACITY: f64 = 1.05;
-
-/// The most jerk the safety floor rises with when the brake is not near
-/// its capacity, m/s^3 (ISO 15622's limit, 2.5 m/s^3 averaged over 1 s).
-const FLOOR_JERK_MPS3: f64 = 2.5;
 
 /// Changes of the wanted current smaller than this leave the actuator's
 /// play where it is, A (the radar's and the wheels' noise through K_p).
@@ -698,6 +694,7 @@ impl Controller {
                 self.plan = Some(new);
             }
         }
+        let mut left_emergency = false;
         // Once braking, a stop point that moved (a lead still braking, its
         // stop point refined) is re-planned as in T0, from the desired
         // state: the minimum-jerk stop from the speed and deceleration the
@@ -740,6 +737,7 @@ impl Controller {
                 None
             };
             if let Some(new) = new {
+                left_emergency = plan.short && !new.short;
                 self.plan = Some(new.for_lead_moving(!est.lead_stopped));
                 self.v_scale = 1.0;
             }
@@ -876,7 +874,14 @@ impl Controller {
         let mut i = raw;
 
         if gap_mode {
-            // The safety floor, then the terminal phase.
+            // The safety floor, then the terminal phase. A plan that
+            // could not stop short of the point, which the floor carried
+            // from half the comfort limit, has just been replaced by one
+            // that stops there: the floor is asked afresh against the new
+            // plan, not held on by its hysteresis, whose margin
+            // (`floor_margin` over what stops at the point) then braked
+            // past the plan and was the 1 s jerk of the onset (the
+            // sweep's largest, 3.2 m/s^3 where the stop needs 2.3; 2.1 so).
             let f = floor(
                 &self.cfg,
                 &self.brake,
@@ -886,7 +891,7 @@ impl Controller {
                     i_law_a: raw,
                     a_plan_mps2: plan.pattern.a_max_mps2(),
                     emergency: plan.short && !est.lead_stopped,
-                    was_active: self.floor_active,
+                    was_active: self.floor_active && !left_emergency,
                     lead: (!est.lead_stopped && est.v_lead_mps.is_finite()).then_some(*est),
                 },
             );

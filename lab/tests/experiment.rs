@@ -199,18 +199,7 @@ fn the_jerk_a_stop_behind_a_braking_lead_needs() {
 #[test]
 fn coasting_and_a_weak_brake_in_t0_add_little_jerk() {
     let base = vplant::Scenario::builtin("step2").unwrap();
-    let point =
-        |grade_pct, added_mass_kg, pad_mu_scale, tyre_mu, v0_kph, a_max_g| experiment::SweepPoint {
-            grade_pct,
-            added_mass_kg,
-            pad_mu_scale,
-            tyre_mu,
-            v0_kph,
-            a_max_g,
-            torque_held: false,
-            lead_decel_mps2: None,
-            feasible: true,
-        };
+    let point = |g, m, pad, mu, v0, a| point(g, m, pad, mu, v0, a, None);
     let pts = [
         point(0.0, 0.0, 1.0, 0.8, 30.0, 0.2),
         point(-5.6, 345.0, 0.78, 0.97, 41.0, 0.271),
@@ -237,7 +226,6 @@ fn coasting_and_a_weak_brake_in_t0_add_little_jerk() {
 /// and 1.08 m/s^3.
 #[test]
 fn a_raised_plan_behind_a_braking_lead_is_followed_not_floored() {
-    let base = vplant::Scenario::builtin("step2").unwrap();
     let pts = [
         experiment::SweepPoint {
             grade_pct: -1.41,
@@ -262,22 +250,71 @@ fn a_raised_plan_behind_a_braking_lead_is_followed_not_floored() {
             feasible: true,
         },
     ];
+    behind_braking_leads(&pts, 0.3, 5);
+}
+
+/// FEL on `pts` (braking leads), hold on: within `beyond_max` m/s^3 of 1 s
+/// jerk beyond what each stop needs, the floor engaged fewer than
+/// `floor_max` cycles, at the target.
+fn behind_braking_leads(pts: &[experiment::SweepPoint], beyond_max: f64, floor_max: u32) {
+    let base = vplant::Scenario::builtin("step2").unwrap();
     let w = experiment::shipped_weights().unwrap();
-    let res = experiment::sweep(&base, &pts, &[ControlLaw::Fel], w, || {});
+    let res = experiment::sweep(&base, pts, &[ControlLaw::Fel], w, || {});
     for x in res.iter().filter(|x| x.hold) {
         let m = &x.metrics;
         let needed = m.needed_jerk_mps3.unwrap().max(m.pattern_jerk_mps3);
         let beyond = m.jerk_1s_peak_mps3 - needed;
         assert!(
-            beyond < 0.3,
+            beyond < beyond_max,
             "{:?}: {beyond:.2} m/s^3 beyond what the stop needs",
             x.point
         );
-        assert!(m.floor_cycles < 5, "{:?}: {m:?}", x.point);
+        assert!(m.floor_cycles < floor_max, "{:?}: {m:?}", x.point);
         assert!(
             m.min_gap_m > 2.9 && m.stop_error_m.abs() < 0.1,
             "{:?}: {m:?}",
             x.point
         );
+    }
+}
+
+/// Behind a lead braking hard, where the minimum-jerk stop needs more than
+/// the deceleration limit: the stop of least jerk within it is followed
+/// (`controller::trapezoid`), not the safety floor's constant deceleration,
+/// whose onset was up to 1.2 m/s^3 of 1 s jerk beyond what these stops
+/// need (0.7 on the first point here); and (the last point) a floored stop
+/// whose plan has become one within the limits is handed back to it.
+#[test]
+fn a_stop_beyond_the_limit_is_the_least_jerk_not_the_floor() {
+    let pt = |g, m, pad, mu, v0, a, lead| point(g, m, pad, mu, v0, a, Some(lead));
+    let pts = [
+        pt(-4.048, 153.5, 1.218, 0.931, 48.59, 0.2908, 3.461),
+        pt(-4.767, 109.6, 0.848, 0.954, 50.49, 0.2696, 3.239),
+        pt(-5.359, 134.4, 0.761, 0.998, 54.31, 0.2069, 2.978),
+        pt(-4.512, 159.0, 0.935, 0.920, 50.68, 0.2040, 4.804),
+    ];
+    behind_braking_leads(&pts, 0.4, 5);
+}
+
+/// A sweep point with the clutch out, taken as feasible.
+fn point(
+    grade_pct: f64,
+    added_mass_kg: f64,
+    pad_mu_scale: f64,
+    tyre_mu: f64,
+    v0_kph: f64,
+    a_max_g: f64,
+    lead_decel_mps2: Option<f64>,
+) -> experiment::SweepPoint {
+    experiment::SweepPoint {
+        grade_pct,
+        added_mass_kg,
+        pad_mu_scale,
+        tyre_mu,
+        v0_kph,
+        a_max_g,
+        torque_held: false,
+        lead_decel_mps2,
+        feasible: true,
     }
 }
