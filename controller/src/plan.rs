@@ -36,7 +36,9 @@
 //!   no such stop reaches the point is the plan `short`, and the floor's
 //!   constant deceleration takes the stop. On the sweep, behind braking
 //!   leads, that was the largest share of the 1 s jerk beyond what the
-//!   stop needs: p95 0.84 m/s^3 with the floor, 0.30 with this.
+//!   stop needs: p95 0.84 m/s^3 with the floor, 0.34 with this (0.30 with
+//!   the floor also handing a stop back as soon as its plan is one within
+//!   the limits, [`crate::floor`]'s caller).
 //! - Throughout, the pattern is re-anchored to the measured distance: its
 //!   clock `tau` is the pattern time whose remaining distance
 //!   `r_d(tau) = L_s - s_d(tau)` equals the measured `r` to the stop point,
