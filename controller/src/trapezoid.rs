@@ -10,12 +10,15 @@
 //! brake's share or the emergency limit, and there is no such stop.
 //! Without this one the safety floor takes that stop over at its constant
 //! deceleration, brought on at the floor's jerk; its onset and its release
-//! were the largest 1 s jerks of the sweep. Among the stops whose deceleration stays
-//! within a limit, the one with the smallest peak jerk is this one, the
-//! jerk at `+J`, 0 and `-J`: with the plateau at the limit, `J` is the
-//! least any stop within it needs (a lower plateau needs a longer ramp,
-//! more distance, so a steeper one), and ISO 15622's 1 s-averaged jerk of
-//! it is at most `J`.
+//! were the largest 1 s jerks of the sweep.
+//!
+//! Why this shape. For a given jerk bound `J` and the limit `A`, braking
+//! as hard as both allow as early as they allow (the ramp at `+J`, the
+//! plateau at `A`, the release at `-J` as late as ends it at rest) is the
+//! shortest stop there is; so where that stop is exactly `L` long, every
+//! stop within the limit with less jerk is longer than `L`, and `J` is the
+//! least peak jerk any stop to the point within the limit needs. ISO
+//! 15622's 1 s-averaged jerk of it is at most `J`.
 //!
 //! With `t1 = (A - d0) / J`, `t3 = A / J`:
 //!
