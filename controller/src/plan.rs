@@ -279,30 +279,22 @@ impl Plan {
         capacity_mps2: f64,
     ) -> Result<Self, PlanError> {
         let (_, a_limit) = decel_limits(cfg, r_m, capacity_mps2)?;
-        if let Some(seg) =
-            Segment::new(v_mps, decel_mps2, r_m).filter(|s| s.peak_decel_mps2() <= a_limit)
-        {
-            return Ok(Plan {
-                pattern: Shape::FromState(seg),
-                t_s: 0.0,
-                short: false,
-                raised: seg.peak_decel_mps2() > cfg.a_max_mps2,
-                s_start_m: 0.0,
-                lead_moving: false,
-            });
-        }
-        least_jerk(v_mps, decel_mps2, r_m, a_limit)
-            .map(|t| Self::bounded(cfg, t))
+        Segment::new(v_mps, decel_mps2, r_m)
+            .filter(|s| s.peak_decel_mps2() <= a_limit)
+            .map(Shape::FromState)
+            .or_else(|| least_jerk(v_mps, decel_mps2, r_m, a_limit).map(Shape::Bounded))
+            .map(|shape| Self::following(cfg, shape))
             .ok_or(PlanError::NoSmoothStop(a_limit))
     }
 
-    /// The plan that follows the stop of least jerk `t`.
-    fn bounded(cfg: &ControllerConfig, t: Trapezoid) -> Self {
+    /// The plan that follows `shape` from its start, a stop to the point
+    /// (not `short`), raised where its peak is above the comfort limit.
+    fn following(cfg: &ControllerConfig, shape: Shape) -> Self {
         Plan {
-            pattern: Shape::Bounded(t),
+            pattern: shape,
             t_s: 0.0,
             short: false,
-            raised: t.peak_decel_mps2() > cfg.a_max_mps2,
+            raised: shape.a_max_mps2() > cfg.a_max_mps2,
             s_start_m: 0.0,
             lead_moving: false,
         }

@@ -585,6 +585,21 @@ fn md_step1(md: &mut String, r: &PaperResults) {
     }
 }
 
+/// The last trial of `law` on `scenario` in `mode`, with learning as given
+/// (any if `None`): the last of step 1's trials, the only one elsewhere.
+fn last_trial<'a>(
+    r: &'a PaperResults,
+    mode: Mode,
+    scenario: &str,
+    law: &str,
+    learning: Option<bool>,
+) -> Option<&'a Trial> {
+    r.trials
+        .iter()
+        .filter(|t| t.mode == mode && t.scenario == scenario && t.law.name() == law)
+        .rfind(|t| learning.is_none_or(|l| t.learning == l))
+}
+
 /// FEL in both controllers against the baselines, scenario by scenario.
 fn md_baselines(md: &mut String, r: &PaperResults) {
     let _ = writeln!(md, "\n## FEL against the baselines\n");
@@ -612,12 +627,7 @@ fn md_baselines(md: &mut String, r: &PaperResults) {
         "mass_plus200",
         "downgrade3",
     ] {
-        let pick = |mode: Mode, law: &str, learning: Option<bool>| -> Option<&Trial> {
-            r.trials
-                .iter()
-                .filter(|t| t.mode == mode && t.scenario == sc && t.law.name() == law)
-                .rfind(|t| learning.is_none_or(|l| t.learning == l))
-        };
+        let pick = |mode, law, learning| last_trial(r, mode, sc, law, learning);
         let cell = |t: Option<&Trial>| match t {
             Some(t) if sc == "step1" => format!("(to 5 km/h) \\| {:.3}", t.metrics.rms_v_error_mps),
             Some(t) => format!(
@@ -715,14 +725,7 @@ pub fn learning_targets(r: &PaperResults) -> Vec<LearningTarget> {
     TARGET_SCENARIOS
         .iter()
         .filter_map(|&sc| {
-            let pick = |law: &str, learning: bool| {
-                r.trials.iter().find(|t| {
-                    t.mode == Mode::Felbrake
-                        && t.scenario == sc
-                        && t.law.name() == law
-                        && t.learning == learning
-                })
-            };
+            let pick = |law, learning| last_trial(r, Mode::Felbrake, sc, law, Some(learning));
             let (on, off, pid) = (pick("FEL", true)?, pick("FEL", false)?, pick("PID", false)?);
             let (on, off, pid) = (&on.metrics, &off.metrics, &pid.metrics);
             Some(LearningTarget {
