@@ -190,7 +190,8 @@ pub struct ControllerConfig {
     pub lead_confirm_s: f64,
     /// The position term `k_x (r_d - r)` is limited to this, m/s: it trims
     /// what the re-anchored clock leaves over; larger errors are the
-    /// clock's and the safety floor's.
+    /// clock's and the safety floor's. On a plan that stops at the point it
+    /// moves no faster than the floor's onset jerk allows.
     pub pos_term_max_mps: f64,
     /// `A_max` is at most this share of the brake capacity observed.
     pub a_capacity_share: f64,

@@ -43,6 +43,15 @@ pub fn normalise(cfg: &ControllerConfig, p: &PatternPoint) -> Vector2<f64> {
     )
 }
 
+/// The law's proportional gain on the velocity error, A per m/s: eqn 1's
+/// `K_p`, or the PID's own.
+pub fn gain_a_per_mps(cfg: &ControllerConfig) -> f64 {
+    match cfg.law {
+        ControlLaw::Pid { kp_a_per_mps, .. } => kp_a_per_mps,
+        ControlLaw::Fel | ControlLaw::FeedbackOnly => cfg.kp_a_per_mps,
+    }
+}
+
 /// The law's command terms for error `e_mps` at pattern point `p`.
 pub fn command(
     cfg: &ControllerConfig,

@@ -225,6 +225,8 @@ pub struct Controller {
     floor_active: bool,
     /// The pattern's speeds are followed scaled by this (see `braking`).
     v_scale: f64,
+    /// The position term as last applied, m/s (see `braking`).
+    pos_term_mps: f64,
     /// The actuator's play as the commands sent have moved it.
     backlash: Backlash,
     /// The current held while Holding, A.
@@ -262,6 +264,7 @@ impl Controller {
             terminal: Terminal::new(),
             floor_active: false,
             v_scale: 1.0,
+            pos_term_mps: 0.0,
             backlash: Backlash::new(cfg.brake.hysteresis_a),
             i_hold_a: 0.0,
             s_trav_m: 0.0,
@@ -347,6 +350,7 @@ impl Controller {
         self.terminal = Terminal::new();
         self.floor_active = false;
         self.v_scale = 1.0;
+        self.pos_term_mps = 0.0;
         self.state = CtrlState::Braking;
     }
 
@@ -838,7 +842,36 @@ impl Controller {
         if gap_mode && r.is_finite() {
             out.gap.pos_error_m = plan.position_error_m(r);
             let m = self.cfg.pos_term_max_mps;
-            e += (self.cfg.kx_per_s * out.gap.pos_error_m).clamp(-m, m);
+            let target = (self.cfg.kx_per_s * out.gap.pos_error_m).clamp(-m, m);
+            // The position term trims what re-planning and the clock leave
+            // over; a stop point that jumps (a lead's stop estimate coming
+            // closer faster than a smooth re-plan allows, one further than
+            // any reaches, the estimate's noise) steps it, and through
+            // `K_p` a step of up to `K_p m` of command in one cycle: up to
+            // 1.5 m/s^2, the onset's largest 1 s jerk behind hard-braking
+            // leads (2.7 m/s^3 where the stop needs 1.8) and, behind gentle
+            // ones, a brake let off in one cycle for a reading 7.6 m
+            // further (1.3 m/s^3 where the stop needs 0.4). On a plan that
+            // stops at the point it moves at most at the floor's own jerk
+            // through the gain on the strongest brake not ruled out, the
+            // way the floor rises (in the sweep behind braking leads: 0.30
+            // -> 0.20 m/s^3 beyond what the stop needs, p95; 0.87 -> 0.63
+            // max). A plan that cannot stop short of the point is an
+            // emergency, which the term helps the floor to brake for at
+            // once (slewed there too, one such stop took 2.1 -> 2.8), and
+            // the plan replacing it is made to the point: taken as it
+            // stands in both.
+            let b = self.brake.decel_per_mpa_upper() * self.cfg.brake.mpa_per_a;
+            let step = FLOOR_JERK_MPS3 * dt / (law::gain_a_per_mps(&self.cfg) * b);
+            let bounded = !plan.short && !left_emergency && step.is_finite() && step >= 0.0;
+            self.pos_term_mps = if bounded && self.pos_term_mps.is_finite() {
+                self.pos_term_mps + (target - self.pos_term_mps).clamp(-step, step)
+            } else {
+                target
+            };
+            e += self.pos_term_mps;
+        } else {
+            self.pos_term_mps = 0.0;
         }
         let mut terms = law::command(&self.cfg, &self.net, &mut self.pid, &p, e, dt);
         // felbrake's feedforward: the brake model's inverse of G_d (learned

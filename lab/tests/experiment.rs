@@ -282,16 +282,27 @@ fn behind_braking_leads(pts: &[experiment::SweepPoint], beyond_max: f64, floor_m
 /// the deceleration limit: the stop of least jerk within it is followed
 /// (`controller::trapezoid`), not the safety floor's constant deceleration,
 /// whose onset was up to 1.2 m/s^3 of 1 s jerk beyond what these stops
-/// need (0.7 on the first point here); and (the last point) a floored stop
-/// whose plan has become one within the limits is handed back to it.
+/// need (0.7 on the first point here); and (the fourth point) a floored
+/// stop whose plan has become one within the limits is handed back to it.
+///
+/// The last four: a stop point that jumps (its estimate's noise behind a
+/// lead braking gently, where a reading 7 m further than any smooth stop
+/// from the car's state reached let the brake off in one cycle; the
+/// estimate coming closer at a hard lead's onset) moves the position term
+/// at a bounded rate, not in one step: these stops were 0.55-0.84 m/s^3 of
+/// 1 s jerk beyond what they need (0.77 on the first of them).
 #[test]
-fn a_stop_beyond_the_limit_is_the_least_jerk_not_the_floor() {
+fn stops_behind_hard_or_noisy_braking_leads_take_little_more_jerk_than_needed() {
     let pt = |g, m, pad, mu, v0, a, lead| point(g, m, pad, mu, v0, a, Some(lead));
     let pts = [
         pt(-4.048, 153.5, 1.218, 0.931, 48.59, 0.2908, 3.461),
         pt(-4.767, 109.6, 0.848, 0.954, 50.49, 0.2696, 3.239),
         pt(-5.359, 134.4, 0.761, 0.998, 54.31, 0.2069, 2.978),
         pt(-4.512, 159.0, 0.935, 0.920, 50.68, 0.2040, 4.804),
+        pt(-3.934, 47.3, 0.905, 0.976, 58.22, 0.1520, 1.172),
+        pt(-4.200, 309.4, 1.103, 0.872, 54.36, 0.2916, 1.080),
+        pt(-1.892, 3.8, 0.921, 0.801, 55.59, 0.2067, 1.143),
+        pt(-3.942, 159.0, 1.262, 0.690, 51.14, 0.2736, 4.253),
     ];
     behind_braking_leads(&pts, 0.4, 5);
 }
