@@ -159,9 +159,13 @@ fn a_reduced_sweep_has_no_collision_and_no_roll_away() {
 }
 
 /// What a stop behind a braking lead needs: the minimum-jerk stop from the
-/// earliest reaction to the target, its 1 s jerk no more than its own peak
+/// earliest reaction to the target, from the car as it has coasted until
+/// then; none behind a standing lead. With the speed held on the flat it is
+/// the stop from constant speed, its 1 s jerk no more than its own peak
 /// (12 v0 / T^2 at its start, where the deceleration rises from 0) and not
-/// far below it; none behind a standing lead.
+/// far below it; downhill with the clutch out the car gathers speed until
+/// the reaction and the stop begins from its acceleration, which adds to
+/// the 1 s jerk.
 #[test]
 fn the_jerk_a_stop_behind_a_braking_lead_needs() {
     let base = vplant::Scenario::builtin("step2").unwrap();
@@ -173,6 +177,7 @@ fn the_jerk_a_stop_behind_a_braking_lead_needs() {
     );
     for decel in [1.0, 3.0, 5.0] {
         p.lead_decel_mps2 = Some(decel);
+        (p.grade_pct, p.torque_held) = (0.0, true);
         let sc = experiment::sweep_scenario(&base, &p);
         let needed = experiment::needed_jerk_mps3(&sc).expect("a braking lead");
         let v0 = sc.vehicle.v0_kph / 3.6;
@@ -182,9 +187,13 @@ fn the_jerk_a_stop_behind_a_braking_lead_needs() {
         let t = 2.5 * l / v0;
         let peak = 12.0 * v0 / (t * t);
         assert!(
-            needed <= peak + 1e-9 && needed > 0.5 * peak,
+            needed <= peak + 0.01 && needed > 0.5 * peak,
             "{decel}: {needed} against {peak}"
         );
+        (p.grade_pct, p.torque_held) = (-6.0, false);
+        let downhill = experiment::sweep_scenario(&base, &p);
+        let more = experiment::needed_jerk_mps3(&downhill).expect("a braking lead");
+        assert!(more > needed + 0.15, "{decel}: {more} against {needed}");
     }
 }
 

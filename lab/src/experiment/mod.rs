@@ -610,9 +610,10 @@ pub struct SweepMetrics {
     /// Behind a braking lead, what the stop itself needs: the peak 1 s
     /// jerk (as `jerk_1s_peak_mps3`) of the minimum-jerk stop from the
     /// earliest moment anything could react (`LEAD_REACTION_S` after the
-    /// lead begins to brake, the car still at its speed) to the target,
-    /// with where the lead comes to rest known exactly then; m/s^3. None
-    /// behind a standing lead (the pattern is that stop).
+    /// lead begins to brake, the car as it has coasted until then, with
+    /// its speed and acceleration) to the target, with where the lead
+    /// comes to rest known exactly then; m/s^3. None behind a standing
+    /// lead (the pattern is that stop).
     pub needed_jerk_mps3: Option<f64>,
     /// Peak deceleration averaged over 2 s, m/s^2.
     pub decel_2s_peak_mps2: f64,
@@ -777,22 +778,49 @@ pub fn sweep_scenario(base: &Scenario, p: &SweepPoint) -> Scenario {
 }
 
 /// [`SweepMetrics::needed_jerk_mps3`] of a scenario (None behind a
-/// standing lead, or when no such stop exists).
+/// standing lead, or when no such stop exists). Until the reaction the car
+/// coasts as the plant moves it (brake off: downhill with the clutch out
+/// it gathers speed, on the flat it slows a little), and the stop begins
+/// from that speed and acceleration, continuous with it: the 1 s jerk is
+/// measured from the acceleration the car really had, so a stop that
+/// begins accelerating at 0.3 m/s^2 needs about 0.3 m/s^3 more than one that
+/// begins at constant speed.
 pub fn needed_jerk_mps3(sc: &Scenario) -> Option<f64> {
     if sc.lead.v_kph <= 0.0 {
         return None;
     }
-    let v0 = sc.vehicle.v0_kph / 3.6;
     let t_react = sc.lead.brake_at_s + LEAD_REACTION_S;
-    let seg = controller::segment::Segment::new(v0, 0.0, target_x_m(sc) - v0 * t_react)?;
-    // The deceleration on the metric's 10 ms grid, 0 while still cruising
-    // (1 s before the stop begins), against its value 1 s earlier, while
-    // moving faster than 0.1 m/s.
-    let steps = (seg.duration_s() / 0.01).ceil() as usize;
-    let g = |k: usize| seg.at(k as f64 * 0.01).a_mps2;
-    let peak = (0..=steps)
+    // The coast on the metric's grid: 10 ms averages of 1 ms steps, the
+    // last second of them kept for the first second of the stop.
+    let mut car = vplant::vehicle::Vehicle::new(sc.vehicle, sc.road, sc.drive);
+    let steps = (t_react / 0.01).round() as usize;
+    let mut coast = vec![0.0; steps];
+    for a10 in &mut coast {
+        let mut sum = 0.0;
+        for _ in 0..10 {
+            car.step(0.0, 1e-3);
+            sum += car.motion().a_mps2;
+        }
+        *a10 = sum / 10.0;
+    }
+    let m = car.motion();
+    let seg = controller::segment::Segment::new(m.v_mps, -m.a_mps2, target_x_m(sc) - m.x_m)?;
+    // The acceleration on the grid (the stop's after the reaction, the
+    // coast's before it) against its value 1 s earlier, while moving
+    // faster than 0.1 m/s.
+    let n = (seg.duration_s() / 0.01).ceil() as usize;
+    let a = |k: usize| -seg.at(k as f64 * 0.01).a_mps2;
+    let first = coast.first().copied().unwrap_or(0.0);
+    let before = |k: usize| match k.checked_sub(100) {
+        Some(j) => a(j),
+        None => (coast.len() + k)
+            .checked_sub(100)
+            .and_then(|j| coast.get(j).copied())
+            .unwrap_or(first),
+    };
+    let peak = (0..=n)
         .filter(|&k| seg.at(k as f64 * 0.01).v_mps > 0.1)
-        .map(|k| (g(k) - if k >= 100 { g(k - 100) } else { 0.0 }).abs())
+        .map(|k| (a(k) - before(k)).abs())
         .fold(0.0, f64::max);
     Some(peak)
 }

@@ -817,7 +817,8 @@ fn md_jerk_by_lead(md: &mut String, stats: &[SweepStats]) {
         "## The jerk behind standing and behind braking leads (hold on)\n\n\
          Behind a braking lead the pattern as first planned is not the stop that has to be made: the lead's stop point comes \
          closer as it brakes. *What the stop needs* is the peak 1 s jerk of the minimum-jerk stop from the earliest moment \
-         anything could react (0.5 s after the lead begins to brake, the car still at its speed) to the target, as if where \
+         anything could react (0.5 s after the lead begins to brake, from the speed and acceleration the car has coasted to by \
+         then: downhill with the clutch out it is gathering speed, which the 1 s jerk counts) to the target, as if where \
          the lead comes to rest were known exactly then (`needed_jerk_mps3` in summary.json): the paper's smoothest stop, \
          begun as early as any controller could begin it. All figures m/s³, p50 / p95 / max over the feasible points.\n\n\
          | law | standing: beyond the pattern | braking: beyond the pattern | braking: what the stop needs beyond the pattern | \
