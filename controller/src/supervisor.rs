@@ -854,8 +854,8 @@ impl Controller {
             // further (1.3 m/s^3 where the stop needs 0.4). On a plan that
             // stops at the point it moves at most at the floor's own jerk
             // through the gain on the strongest brake not ruled out, the
-            // way the floor rises (in the sweep behind braking leads: 0.30
-            // -> 0.20 m/s^3 beyond what the stop needs, p95; 0.87 -> 0.63
+            // way the floor rises (in the sweep behind braking leads: 0.24
+            // -> 0.15 m/s^3 beyond what the stop needs, p95; 0.78 -> 0.33
             // max). A plan that cannot stop short of the point is an
             // emergency, which the term helps the floor to brake for at
             // once (slewed there too, one such stop took 2.1 -> 2.8), and

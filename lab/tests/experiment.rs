@@ -291,15 +291,17 @@ fn behind_braking_leads(pts: &[experiment::SweepPoint], beyond_max: f64, floor_m
 /// the deceleration limit: the stop of least jerk within it is followed
 /// (`controller::trapezoid`), not the safety floor's constant deceleration,
 /// whose onset was up to 1.2 m/s^3 of 1 s jerk beyond what these stops
-/// need (0.7 on the first point here); and (the fourth point) a floored
-/// stop whose plan has become one within the limits is handed back to it.
+/// need (0.7 on the first point here; the need from constant speed, as it
+/// was measured then); and (the fourth point) a floored stop whose plan
+/// has become one within the limits is handed back to it.
 ///
 /// The last four: a stop point that jumps (its estimate's noise behind a
 /// lead braking gently, where a reading 7 m further than any smooth stop
 /// from the car's state reached let the brake off in one cycle; the
 /// estimate coming closer at a hard lead's onset) moves the position term
-/// at a bounded rate, not in one step: these stops were 0.55-0.84 m/s^3 of
-/// 1 s jerk beyond what they need (0.77 on the first of them).
+/// at a bounded rate, not in one step: three of these stops were 0.55-0.78
+/// m/s^3 of 1 s jerk beyond what they need (0.71 on the first of them as
+/// given here).
 #[test]
 fn stops_behind_hard_or_noisy_braking_leads_take_little_more_jerk_than_needed() {
     let pt = |g, m, pad, mu, v0, a, lead| point(g, m, pad, mu, v0, a, Some(lead));
