@@ -101,6 +101,11 @@ impl BrakeModel {
         let var = self.p[0].max(0.0) * self.e2[0] / self.e2[1];
         (self.theta[0] + 2.0 * var.sqrt()).min(3.0 * b0)
     }
+    /// The same per ampere of the rising branch, m/s^2 per A: what bounds
+    /// a rate of deceleration through a rate of command.
+    pub fn decel_per_a_upper(&self) -> f64 {
+        self.decel_per_mpa_upper() * self.cfg.mpa_per_a
+    }
 
     /// Deceleration with the brake off, m/s^2.
     pub fn decel_off_mps2(&self) -> f64 {

@@ -861,7 +861,7 @@ impl Controller {
             // once (slewed there too, one such stop took 2.1 -> 2.8), and
             // the plan replacing it is made to the point: taken as it
             // stands in both.
-            let b = self.brake.decel_per_mpa_upper() * self.cfg.brake.mpa_per_a;
+            let b = self.brake.decel_per_a_upper();
             let step = FLOOR_JERK_MPS3 * dt / (law::gain_a_per_mps(&self.cfg) * b);
             let bounded = !plan.short && !left_emergency && step.is_finite() && step >= 0.0;
             self.pos_term_mps = if bounded && self.pos_term_mps.is_finite() {
@@ -946,7 +946,7 @@ impl Controller {
                 // 0.91 m/s^3 of 1 s jerk (p95) beyond what the stop needs;
                 // 0.84 so).
                 let u_now = self.backlash.rising_current_a();
-                let b = self.brake.decel_per_mpa_upper() * self.cfg.brake.mpa_per_a;
+                let b = self.brake.decel_per_a_upper();
                 let i_floor = if f.beyond_capacity || f.near_capacity || b <= 0.0 {
                     f.i_floor_a
                 } else {
@@ -1738,7 +1738,7 @@ mod tests {
             assert_eq!(o.state, CtrlState::Armed);
             o = c.step(&inputs(V0, lead(V0 * DT)), DT);
             assert_eq!(o.state, CtrlState::Braking);
-            let b = c.brake.decel_per_mpa_upper() * c.cfg.brake.mpa_per_a;
+            let b = c.brake.decel_per_a_upper();
             let mut prev = o.i_cmd_a;
             let mut steps = Vec::new();
             // A closer radar jump is believed after radar_confirm_s.
