@@ -2,7 +2,7 @@
 //! the report and figures written from it.
 #![allow(clippy::unwrap_used, clippy::expect_used, clippy::panic)]
 
-use controller::ControlLaw;
+use controller::{ControlLaw, G_MPS2};
 use felbrake_lab::experiment::{self, Mode, PaperOptions, report};
 
 #[test]
@@ -194,6 +194,52 @@ fn the_jerk_a_stop_behind_a_braking_lead_needs() {
         let downhill = experiment::sweep_scenario(&base, &p);
         let more = experiment::needed_jerk_mps3(&downhill).expect("a braking lead");
         assert!(more > needed + 0.15, "{decel}: {more} against {needed}");
+    }
+}
+
+/// The least jerk a stop behind a braking lead needs: on the flat with the
+/// speed held it is the least-jerk stop's own ramp (its jerk where the ramp
+/// lasts a second or more, the ramp's height where it is shorter), below
+/// what the minimum-jerk stop begun at the same moment needs, and more the
+/// later the stop begins.
+#[test]
+fn the_least_jerk_behind_a_braking_lead_bounds_the_minimum_jerk_stop() {
+    let base = vplant::Scenario::builtin("step2").unwrap();
+    let mut p = experiment::sweep_points(1, 3)[0];
+    p.lead_decel_mps2 = None;
+    let standing = experiment::sweep_scenario(&base, &p);
+    assert_eq!(experiment::least_jerk_mps3(&standing, 0.0), None);
+    for decel in [1.0, 3.0, 5.0] {
+        p.lead_decel_mps2 = Some(decel);
+        (p.grade_pct, p.torque_held) = (0.0, true);
+        let sc = experiment::sweep_scenario(&base, &p);
+        let least = |t: f64| experiment::least_jerk_mps3(&sc, t).expect("a braking lead");
+        let v0 = sc.vehicle.v0_kph / 3.6;
+        let t_react = sc.lead.brake_at_s + experiment::LEAD_REACTION_S;
+        let lead_rest = sc.lead.distance_m + v0 * sc.lead.brake_at_s + v0 * v0 / (2.0 * decel);
+        let l = lead_rest - sc.controller.stop_gap_m - v0 * t_react;
+        let limit = sc
+            .controller
+            .a_emergency_mps2
+            .min(sc.vehicle.tyre_mu * G_MPS2);
+        let stop = controller::trapezoid::Trapezoid::new(v0, 0.0, l, limit).unwrap();
+        let ramp = stop.jerk_mps3().min(stop.peak_decel_mps2());
+        let at_reaction = least(experiment::LEAD_REACTION_S);
+        assert!(
+            (at_reaction - ramp).abs() < 0.02 * ramp,
+            "{decel}: {at_reaction} against {ramp}"
+        );
+        let needed = experiment::needed_jerk_mps3(&sc).unwrap();
+        assert!(
+            at_reaction < needed,
+            "{decel}: {at_reaction} against {needed}"
+        );
+        assert!(
+            least(0.0) < least(0.2) && least(0.2) < at_reaction,
+            "{decel}: {} {} {at_reaction}",
+            least(0.0),
+            least(0.2)
+        );
     }
 }
 

@@ -615,6 +615,14 @@ pub struct SweepMetrics {
     /// comes to rest known exactly then; m/s^3. None behind a standing
     /// lead (the pattern is that stop).
     pub needed_jerk_mps3: Option<f64>,
+    /// Behind a braking lead, the least 1 s jerk any stop to the target
+    /// needs, begun at each of [`LEAST_JERK_REACTIONS_S`] after the lead
+    /// begins to brake: the stop of least peak jerk within the emergency
+    /// limit ([`least_jerk_mps3`]), with where the lead comes to rest known
+    /// exactly then; m/s^3. A bound on every controller that reacts no
+    /// sooner, where `needed_jerk_mps3` is the paper's shape of stop (whose
+    /// jerk is greatest at its start). None behind a standing lead.
+    pub least_jerk_mps3: Option<[f64; 3]>,
     /// Peak deceleration averaged over 2 s, m/s^2.
     pub decel_2s_peak_mps2: f64,
     /// How far the car moved after first coming to rest, m.
@@ -786,10 +794,62 @@ pub fn sweep_scenario(base: &Scenario, p: &SweepPoint) -> Scenario {
 /// begins accelerating at 0.3 m/s^2 needs about 0.3 m/s^3 more than one that
 /// begins at constant speed.
 pub fn needed_jerk_mps3(sc: &Scenario) -> Option<f64> {
+    stop_jerk_1s_mps3(sc, LEAD_REACTION_S, |v, d, l| {
+        controller::segment::Segment::new(v, d, l).map(|s| (s.duration_s(), Stop::MinJerk(s)))
+    })
+}
+
+/// Reactions after a braking lead begins to brake at which
+/// [`SweepMetrics::least_jerk_mps3`] is measured, s: at its onset (no
+/// controller can begin sooner), at 0.2 s (the second cycle after it, when
+/// felbrake first plans behind a lead braking firmly) and at
+/// `LEAD_REACTION_S`.
+pub const LEAST_JERK_REACTIONS_S: [f64; 3] = [0.0, 0.2, LEAD_REACTION_S];
+
+/// [`SweepMetrics::least_jerk_mps3`] of a scenario at reaction
+/// `t_react_s`: the stop of least peak jerk to the target within the
+/// deceleration the car may use at all (the emergency limit, or the tyres'
+/// if less), begun from the car as it has coasted until then. None behind
+/// a standing lead, or where no such stop reaches the target.
+pub fn least_jerk_mps3(sc: &Scenario, t_react_s: f64) -> Option<f64> {
+    let limit = sc
+        .controller
+        .a_emergency_mps2
+        .min(sc.vehicle.tyre_mu * G_MPS2);
+    stop_jerk_1s_mps3(sc, t_react_s, |v, d, l| {
+        controller::trapezoid::Trapezoid::new(v, d, l, limit)
+            .map(|t| (t.duration_s(), Stop::LeastJerk(t)))
+    })
+}
+
+/// A stop from a moving state, of either shape.
+enum Stop {
+    MinJerk(controller::segment::Segment),
+    LeastJerk(controller::trapezoid::Trapezoid),
+}
+
+impl Stop {
+    fn at(&self, t_s: f64) -> controller::PatternPoint {
+        match self {
+            Stop::MinJerk(s) => s.at(t_s),
+            Stop::LeastJerk(t) => t.at(t_s),
+        }
+    }
+}
+
+/// The peak 1 s jerk (as [`SweepMetrics::jerk_1s_peak_mps3`]) of the stop
+/// `plan(v, decel, distance)` gives (with its duration) behind a braking
+/// lead, begun `t_react_s` after the lead brakes from the car as it has
+/// coasted until then, to the target. None behind a standing lead.
+fn stop_jerk_1s_mps3(
+    sc: &Scenario,
+    t_react_s: f64,
+    plan: impl Fn(f64, f64, f64) -> Option<(f64, Stop)>,
+) -> Option<f64> {
     if sc.lead.v_kph <= 0.0 {
         return None;
     }
-    let t_react = sc.lead.brake_at_s + LEAD_REACTION_S;
+    let t_react = sc.lead.brake_at_s + t_react_s;
     // The coast on the metric's grid: 10 ms averages of 1 ms steps, the
     // last second of them kept for the first second of the stop.
     let mut car = vplant::vehicle::Vehicle::new(sc.vehicle, sc.road, sc.drive);
@@ -804,12 +864,12 @@ pub fn needed_jerk_mps3(sc: &Scenario) -> Option<f64> {
         *a10 = sum / 10.0;
     }
     let m = car.motion();
-    let seg = controller::segment::Segment::new(m.v_mps, -m.a_mps2, target_x_m(sc) - m.x_m)?;
+    let (duration_s, stop) = plan(m.v_mps, -m.a_mps2, target_x_m(sc) - m.x_m)?;
     // The acceleration on the grid (the stop's after the reaction, the
     // coast's before it) against its value 1 s earlier, while moving
     // faster than 0.1 m/s.
-    let n = (seg.duration_s() / 0.01).ceil() as usize;
-    let a = |k: usize| -seg.at(k as f64 * 0.01).a_mps2;
+    let n = (duration_s / 0.01).ceil() as usize;
+    let a = |k: usize| -stop.at(k as f64 * 0.01).a_mps2;
     let first = coast.first().copied().unwrap_or(0.0);
     let before = |k: usize| match k.checked_sub(100) {
         Some(j) => a(j),
@@ -819,7 +879,7 @@ pub fn needed_jerk_mps3(sc: &Scenario) -> Option<f64> {
             .unwrap_or(first),
     };
     let peak = (0..=n)
-        .filter(|&k| seg.at(k as f64 * 0.01).v_mps > 0.1)
+        .filter(|&k| stop.at(k as f64 * 0.01).v_mps > 0.1)
         .map(|k| (a(k) - before(k)).abs())
         .fold(0.0, f64::max);
     Some(peak)
@@ -854,6 +914,7 @@ impl SweepObserver {
                 jerk_1s_peak_mps3: 0.0,
                 pattern_jerk_mps3: f64::NAN,
                 needed_jerk_mps3: None,
+                least_jerk_mps3: None,
                 decel_2s_peak_mps2: 0.0,
                 rolled_after_stop_m: 0.0,
                 stopped: false,
@@ -948,6 +1009,11 @@ pub fn sweep(
             m.peak_jerk_mps3 = s.peak_jerk_mps3;
             m.learning_updates = s.learning_updates;
             m.needed_jerk_mps3 = needed_jerk_mps3(&sc);
+            let least = LEAST_JERK_REACTIONS_S.map(|t| least_jerk_mps3(&sc, t));
+            m.least_jerk_mps3 = match least {
+                [Some(a), Some(b), Some(c)] => Some([a, b, c]),
+                _ => None,
+            };
             SweepResult {
                 point,
                 law,

@@ -839,6 +839,74 @@ fn md_jerk_by_lead(md: &mut String, stats: &[SweepStats]) {
     let _ = writeln!(md);
 }
 
+/// Issue 13's target for the jerk beyond the pattern's own: p95 and max
+/// over the feasible runs, m/s^3.
+const JERK_BEYOND_P95_MPS3: f64 = 0.3;
+const JERK_BEYOND_MAX_MPS3: f64 = 1.0;
+
+/// Behind braking leads, how many runs the least jerk alone puts beyond
+/// the target, for one reaction of [`super::LEAST_JERK_REACTIONS_S`].
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct LeastJerkBound {
+    /// Reaction after the lead begins to brake, s.
+    pub reaction_s: f64,
+    /// least_jerk - pattern_jerk, p50, p95, max, m/s^3.
+    pub beyond_pattern_mps3: (f64, f64, f64),
+    /// Runs with least_jerk - pattern_jerk above the target's p95 figure.
+    pub over_p95_target: usize,
+    /// Runs with least_jerk - pattern_jerk above the target's max figure.
+    pub over_max_target: usize,
+}
+
+/// Whether the jerk target can be met behind braking leads at all: the
+/// least jerk any stop needs against the pattern's, by reaction, and each
+/// law against it.
+fn md_least_jerk(md: &mut String, stats: &[SweepStats]) {
+    let Some(first) = stats.iter().find(|s| s.hold) else {
+        return;
+    };
+    let _ = writeln!(
+        md,
+        "## The least jerk a stop behind a braking lead needs (hold on)\n\n\
+         *The least jerk* is the 1 s jerk of the stop of least peak jerk to the target within the deceleration the car may \
+         use at all (the emergency limit, or the tyres' if less): the deceleration ramped at a constant jerk, held and \
+         released (`controller::trapezoid`), begun from the car as it has coasted until the reaction, with where the lead comes \
+         to rest known exactly then (`least_jerk_mps3` in summary.json). No controller that reacts no sooner stops with less \
+         jerk, unless it steps its deceleration (the 1 s average lets a step of J count as J). The minimum-jerk stop of the \
+         table above needs more, its jerk greatest at its start. Against the target for the jerk beyond the pattern \
+         (p95 <= {JERK_BEYOND_P95_MPS3} m/s³, max <= {JERK_BEYOND_MAX_MPS3} m/s³): the p95 lets {} of the {} feasible runs \
+         exceed {JERK_BEYOND_P95_MPS3} m/s³, the max none exceed {JERK_BEYOND_MAX_MPS3} m/s³.\n\n\
+         | reaction after the lead brakes | least jerk beyond the pattern, p50 / p95 / max | runs over {JERK_BEYOND_P95_MPS3} | \
+         runs over {JERK_BEYOND_MAX_MPS3} |\n|---|---|---|---|",
+        first.p95_target_allows, first.feasible
+    );
+    let t = |q: (f64, f64, f64)| format!("{:.2} / {:.2} / {:.2}", q.0, q.1, q.2);
+    for b in &first.least_jerk_braking {
+        let _ = writeln!(
+            md,
+            "| {:.1} s | {} | {} | {} |",
+            b.reaction_s,
+            t(b.beyond_pattern_mps3),
+            b.over_p95_target,
+            b.over_max_target
+        );
+    }
+    let _ = writeln!(
+        md,
+        "\nEach law behind braking leads, beyond the larger of the pattern's jerk and the least jerk begun at the lead's \
+         onset, m/s³, p50 / p95 / max:\n\n| law | beyond the least jerk |\n|---|---|"
+    );
+    for s in stats.iter().filter(|s| s.hold) {
+        let _ = writeln!(
+            md,
+            "| {} | {} |",
+            s.law,
+            t(s.jerk_beyond_least_braking_mps3)
+        );
+    }
+    let _ = writeln!(md);
+}
+
 /// The sweep's figures for one law and one hold setting.
 #[derive(Debug, Clone, Serialize)]
 pub struct SweepStats {
@@ -873,6 +941,15 @@ pub struct SweepStats {
     /// Behind braking leads, the jerk beyond the larger of the pattern's and
     /// what the stop needs: jerk_1s_peak - max(pattern_jerk, needed_jerk).
     pub jerk_beyond_needed_braking_mps3: (f64, f64, f64),
+    /// Behind braking leads, the least jerk any stop needs against the
+    /// pattern's, at each reaction (see
+    /// [`super::SweepMetrics::least_jerk_mps3`]).
+    pub least_jerk_braking: Vec<LeastJerkBound>,
+    /// How many feasible runs the p95 target lets exceed its figure.
+    pub p95_target_allows: usize,
+    /// Behind braking leads, jerk_1s_peak - max(pattern_jerk, least jerk
+    /// begun at the lead's onset), m/s^3.
+    pub jerk_beyond_least_braking_mps3: (f64, f64, f64),
     /// decel_2s_peak p50, p95, max over the feasible runs, m/s^2.
     pub decel_2s_peak_mps2: (f64, f64, f64),
     /// Peak jerk of 10 ms averages (the command's steps show here, not in
@@ -925,6 +1002,40 @@ pub fn sweep_stats(results: &[SweepResult], laws: &[ControlLaw]) -> Vec<SweepSta
                 jerk_beyond_needed_braking_mps3: q(&|r| {
                     r.metrics.needed_jerk_mps3.map_or(f64::NAN, |n| {
                         r.metrics.jerk_1s_peak_mps3 - n.max(r.metrics.pattern_jerk_mps3)
+                    })
+                }),
+                least_jerk_braking: super::LEAST_JERK_REACTIONS_S
+                    .iter()
+                    .enumerate()
+                    .map(|(k, &reaction_s)| {
+                        let over: Vec<f64> = fe
+                            .iter()
+                            .filter_map(|r| {
+                                let least = r.metrics.least_jerk_mps3?;
+                                Some(least[k] - r.metrics.pattern_jerk_mps3)
+                            })
+                            .collect();
+                        LeastJerkBound {
+                            reaction_s,
+                            over_p95_target: over
+                                .iter()
+                                .filter(|&&x| x > JERK_BEYOND_P95_MPS3)
+                                .count(),
+                            over_max_target: over
+                                .iter()
+                                .filter(|&&x| x > JERK_BEYOND_MAX_MPS3)
+                                .count(),
+                            beyond_pattern_mps3: quantiles(over),
+                        }
+                    })
+                    .collect(),
+                // `quantiles` takes the p95 at index round(0.95 (n - 1)).
+                p95_target_allows: fe.len().saturating_sub(
+                    1 + (0.95 * fe.len().saturating_sub(1) as f64).round() as usize,
+                ),
+                jerk_beyond_least_braking_mps3: q(&|r| {
+                    r.metrics.least_jerk_mps3.map_or(f64::NAN, |l| {
+                        r.metrics.jerk_1s_peak_mps3 - l[0].max(r.metrics.pattern_jerk_mps3)
                     })
                 }),
                 decel_2s_peak_mps2: q(&|r| r.metrics.decel_2s_peak_mps2),
@@ -1114,7 +1225,8 @@ pub fn write_sweep(
                 "{:.2} / {:.2} m/s³",
                 f.jerk_beyond_pattern_mps3.1, f.jerk_beyond_pattern_mps3.2
             ),
-            f.jerk_beyond_pattern_mps3.1 <= 0.3 && f.jerk_beyond_pattern_mps3.2 <= 1.0,
+            f.jerk_beyond_pattern_mps3.1 <= JERK_BEYOND_P95_MPS3
+                && f.jerk_beyond_pattern_mps3.2 <= JERK_BEYOND_MAX_MPS3,
         ));
     }
     let _ = writeln!(
@@ -1124,6 +1236,7 @@ pub fn write_sweep(
          those 10 ms averages themselves, where the steps of the command show; the 2 s deceleration is ISO 15622's average over 2 s.\n"
     );
     md_jerk_by_lead(&mut md, &stats);
+    md_least_jerk(&mut md, &stats);
     for (name, cap) in [
         ("fig_sweep_stop_error", "Distribution of |stop error|"),
         (
