@@ -156,6 +156,32 @@ fn a_reduced_sweep_has_no_collision_and_no_roll_away() {
     let stats = report::sweep_stats(&res, &[ControlLaw::Fel]);
     let on = stats.iter().find(|s| s.hold).unwrap();
     assert!(on.feasible > 30, "{} feasible points", on.feasible);
+    // The least jerk's bound: one entry per reaction, a later reaction
+    // needing more, the max over all runs that of the braking runs (the
+    // standing ones count 0).
+    let b = &on.least_jerk_braking;
+    let reactions: Vec<f64> = b.iter().map(|x| x.reaction_s).collect();
+    assert_eq!(reactions, experiment::LEAST_JERK_REACTIONS_S.to_vec());
+    for w in b.windows(2) {
+        assert!(
+            w[0].beyond_pattern_mps3.1 <= w[1].beyond_pattern_mps3.1,
+            "{b:?}"
+        );
+        assert!(w[0].over_p95_target <= w[1].over_p95_target, "{b:?}");
+    }
+    for x in b {
+        assert!(x.over_max_target <= x.over_p95_target, "{x:?}");
+        assert_eq!(
+            x.all_runs_beyond_pattern_mps3.2,
+            x.beyond_pattern_mps3.2.max(0.0),
+            "{x:?}"
+        );
+    }
+    assert!(
+        on.p95_target_allows < on.feasible / 10,
+        "{}",
+        on.p95_target_allows
+    );
 }
 
 /// What a stop behind a braking lead needs: the minimum-jerk stop from the

@@ -844,6 +844,9 @@ fn md_jerk_by_lead(md: &mut String, stats: &[SweepStats]) {
 const JERK_BEYOND_P95_MPS3: f64 = 0.3;
 const JERK_BEYOND_MAX_MPS3: f64 = 1.0;
 
+/// The reaction whose least jerk the sweep's jerk figure shows, s.
+const FIGURE_REACTION_S: f64 = 0.2;
+
 /// Behind braking leads, how many runs the least jerk alone puts beyond
 /// the target, for one reaction of [`super::LEAST_JERK_REACTIONS_S`].
 #[derive(Debug, Clone, Copy, Serialize)]
@@ -856,6 +859,23 @@ pub struct LeastJerkBound {
     pub over_p95_target: usize,
     /// Runs with least_jerk - pattern_jerk above the target's max figure.
     pub over_max_target: usize,
+    /// The same figure over every feasible run, those behind standing
+    /// leads at 0 (following the pattern exactly costs its own jerk): what
+    /// the braking leads alone leave for the target's figures, p50, p95,
+    /// max, m/s^3.
+    pub all_runs_beyond_pattern_mps3: (f64, f64, f64),
+}
+
+/// The least jerk at reaction `k` of [`super::LEAST_JERK_REACTIONS_S`]
+/// beyond the pattern's own: 0 behind a standing lead, NaN behind a braking
+/// lead with no stop to the target, m/s^3.
+fn least_beyond_pattern_mps3(r: &SweepResult, k: usize) -> f64 {
+    if r.point.lead_decel_mps2.is_none() {
+        return 0.0;
+    }
+    r.metrics
+        .least_jerk_mps3
+        .map_or(f64::NAN, |l| l[k] - r.metrics.pattern_jerk_mps3)
 }
 
 /// Whether the jerk target can be met behind braking leads at all: the
@@ -876,19 +896,25 @@ fn md_least_jerk(md: &mut String, stats: &[SweepStats]) {
          table above needs more, its jerk greatest at its start. Against the target for the jerk beyond the pattern \
          (p95 <= {JERK_BEYOND_P95_MPS3} m/s³, max <= {JERK_BEYOND_MAX_MPS3} m/s³): the p95 lets {} of the {} feasible runs \
          exceed {JERK_BEYOND_P95_MPS3} m/s³, the max none exceed {JERK_BEYOND_MAX_MPS3} m/s³.\n\n\
-         | reaction after the lead brakes | least jerk beyond the pattern, p50 / p95 / max | runs over {JERK_BEYOND_P95_MPS3} | \
-         runs over {JERK_BEYOND_MAX_MPS3} |\n|---|---|---|---|",
+         The last column is every feasible run as a controller would make it that follows the pattern exactly behind \
+         standing leads (its own jerk, 0 beyond it) and makes the least-jerk stop behind braking leads, reacting then: \
+         the figures of the target that the braking leads alone leave no controller below (dashed in the jerk figure \
+         below, at {FIGURE_REACTION_S} s).\n\n\
+         | reaction after the lead brakes | braking: least jerk beyond the pattern, p50 / p95 / max | braking runs over \
+         {JERK_BEYOND_P95_MPS3} | braking runs over {JERK_BEYOND_MAX_MPS3} | all runs, braking leads at their least, p50 / p95 / max |\n\
+         |---|---|---|---|---|",
         first.p95_target_allows, first.feasible
     );
     let t = |q: (f64, f64, f64)| format!("{:.2} / {:.2} / {:.2}", q.0, q.1, q.2);
     for b in &first.least_jerk_braking {
         let _ = writeln!(
             md,
-            "| {:.1} s | {} | {} | {} |",
+            "| {:.1} s | {} | {} | {} | {} |",
             b.reaction_s,
             t(b.beyond_pattern_mps3),
             b.over_p95_target,
-            b.over_max_target
+            b.over_max_target,
+            t(b.all_runs_beyond_pattern_mps3)
         );
     }
     let _ = writeln!(
@@ -1010,22 +1036,18 @@ pub fn sweep_stats(results: &[SweepResult], laws: &[ControlLaw]) -> Vec<SweepSta
                     .map(|(k, &reaction_s)| {
                         let over: Vec<f64> = fe
                             .iter()
-                            .filter_map(|r| {
-                                let least = r.metrics.least_jerk_mps3?;
-                                Some(least[k] - r.metrics.pattern_jerk_mps3)
-                            })
+                            .filter(|r| r.point.lead_decel_mps2.is_some())
+                            .map(|r| least_beyond_pattern_mps3(r, k))
                             .collect();
+                        let count = |limit: f64| over.iter().filter(|&&x| x > limit).count();
                         LeastJerkBound {
                             reaction_s,
-                            over_p95_target: over
-                                .iter()
-                                .filter(|&&x| x > JERK_BEYOND_P95_MPS3)
-                                .count(),
-                            over_max_target: over
-                                .iter()
-                                .filter(|&&x| x > JERK_BEYOND_MAX_MPS3)
-                                .count(),
+                            over_p95_target: count(JERK_BEYOND_P95_MPS3),
+                            over_max_target: count(JERK_BEYOND_MAX_MPS3),
                             beyond_pattern_mps3: quantiles(over),
+                            all_runs_beyond_pattern_mps3: quantiles(
+                                fe.iter().map(|r| least_beyond_pattern_mps3(r, k)).collect(),
+                            ),
                         }
                     })
                     .collect(),
@@ -1094,6 +1116,24 @@ pub fn write_sweep(
                 .collect()),
             color: c,
             dashed: false,
+        });
+    }
+    // What the braking leads alone leave (see `md_least_jerk`): the runs
+    // of the first law, braking leads at their least jerk at the reaction
+    // felbrake has behind a lead braking firmly.
+    let k = super::LEAST_JERK_REACTIONS_S
+        .iter()
+        .position(|&t| t == FIGURE_REACTION_S);
+    if let (Some(l), Some(k)) = (laws.first(), k) {
+        lines_jerk.push(Line {
+            label: format!("least jerk, reacting {FIGURE_REACTION_S} s after the lead brakes"),
+            points: cdf(results
+                .iter()
+                .filter(|r| r.law.name() == l.name() && r.hold && r.point.feasible)
+                .map(|r| least_beyond_pattern_mps3(r, k).clamp(-5.0, 5.0))
+                .collect()),
+            color: laws.len(),
+            dashed: true,
         });
     }
     figure(
