@@ -39,6 +39,10 @@
 //!   stop needs: p95 0.84 m/s^3 with the floor, 0.34 with this (0.30 with
 //!   the floor also handing a stop back as soon as its plan is one within
 //!   the limits, [`crate::floor`]'s caller).
+//! - Where the minimum-jerk stop from the moving state begins with more
+//!   jerk than [`LEAST_ONSET_ABOVE_MPS3`], the stop of least jerk at its
+//!   peak deceleration is planned instead: the same peak, reached at 0.62
+//!   of the onset's jerk (`with_least_onset` gives the trade).
 //! - Throughout, the pattern is re-anchored to the measured distance: its
 //!   clock `tau` is the pattern time whose remaining distance
 //!   `r_d(tau) = L_s - s_d(tau)` equals the measured `r` to the stop point,
@@ -203,6 +207,43 @@ fn least_jerk(v_mps: f64, decel_mps2: f64, r_m: f64, a_limit: f64) -> Option<Tra
     Trapezoid::new(v_mps, decel_mps2, r_m, a_limit).filter(|t| t.jerk_mps3() <= FLOOR_JERK_MPS3)
 }
 
+/// The minimum-jerk stop from a moving state is taken as it is where its
+/// jerk is at most this, m/s^3; above it, the stop of least jerk at the
+/// same peak deceleration (see `with_least_onset`).
+pub const LEAST_ONSET_ABOVE_MPS3: f64 = 0.8;
+
+/// The stop from `(v_mps, decel_mps2)` to rest `r_m` ahead at no more peak
+/// deceleration than the minimum-jerk stop `s` of the same state: `s`
+/// itself, or where its jerk is above [`LEAST_ONSET_ABOVE_MPS3`] the stop
+/// of least jerk with its plateau at `s`'s peak ([`Trapezoid`]), if that
+/// has less jerk.
+///
+/// The minimum-jerk stop begins with its greatest jerk, `6 (2 v0 - d0 T) /
+/// T^2` (`12 v0 / T^2` from constant speed, `T = 2.5 L / v0`), and behind a
+/// braking lead each re-plan begins a new one, so that onset is what the
+/// car feels. From constant speed, the least-jerk stop at the same peak
+/// needs 0.62 of it (`1.2 v0^3 / L^2` against `1.92 v0^3 / L^2`); but it
+/// holds the plateau to the end and releases it at that jerk in the last
+/// seconds, where the stop point's noise and the brake's lag are largest,
+/// where the minimum-jerk stop tapers to rest. Above 0.8 m/s^3 the saving
+/// is at least 0.3 m/s^3, the jerk target's own p95 figure. On the sweep
+/// (the 1 s jerk beyond the pattern's own, all runs): p95 0.83 -> 0.70
+/// m/s^3, runs more than 1 m/s^3 beyond it 29 -> 14; the threshold at 0 /
+/// 0.5 / 1.0 / 1.6 m/s^3 gave p95 0.72 / 0.70 / 0.71 / 0.81. Behind gentle
+/// leads the plateau costs: beyond what the stop needs (the minimum-jerk
+/// stop's), max 0.33 before, 0.58 at 0.8 and 1.0, 0.75 at 0.5 and 0.81 at
+/// 0; three stops at 20 km/h went from 1.37 to 2.12 m/s^3 (their own
+/// pattern's 1.78), the plateau held down to 1.4 m/s.
+fn with_least_onset(v_mps: f64, decel_mps2: f64, r_m: f64, s: Segment) -> Shape {
+    let jerk = s.peak_jerk_mps3();
+    if jerk <= LEAST_ONSET_ABOVE_MPS3 {
+        return Shape::FromState(s);
+    }
+    Trapezoid::new(v_mps, decel_mps2, r_m, s.peak_decel_mps2())
+        .filter(|t| t.jerk_mps3() < jerk)
+        .map_or(Shape::FromState(s), Shape::Bounded)
+}
+
 impl Plan {
     /// Plans the stop from speed `v_mps` over `r_m` to the stop point, with
     /// the brake able to give at most `capacity_mps2`.
@@ -281,7 +322,7 @@ impl Plan {
         let (_, a_limit) = decel_limits(cfg, r_m, capacity_mps2)?;
         Segment::new(v_mps, decel_mps2, r_m)
             .filter(|s| s.peak_decel_mps2() <= a_limit)
-            .map(Shape::FromState)
+            .map(|s| with_least_onset(v_mps, decel_mps2, r_m, s))
             .or_else(|| least_jerk(v_mps, decel_mps2, r_m, a_limit).map(Shape::Bounded))
             .map(|shape| Self::following(cfg, shape))
             .ok_or(PlanError::NoSmoothStop(a_limit))

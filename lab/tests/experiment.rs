@@ -331,19 +331,39 @@ fn a_raised_plan_behind_a_braking_lead_is_followed_not_floored() {
             feasible: true,
         },
     ];
-    behind_braking_leads(&pts, 0.3, 5);
+    behind_braking_leads(&pts, min_jerk_stop, 0.3, 5);
+}
+
+/// What a stop behind a braking lead needs: the minimum-jerk stop's jerk.
+fn min_jerk_stop(m: &experiment::SweepMetrics) -> f64 {
+    m.needed_jerk_mps3.expect("a braking lead")
+}
+
+/// What a stop behind a braking lead needs: the least jerk, reacting 0.2 s
+/// after the lead begins to brake.
+fn least_jerk_stop(m: &experiment::SweepMetrics) -> f64 {
+    let k = experiment::LEAST_JERK_REACTIONS_S
+        .iter()
+        .position(|&t| t == 0.2)
+        .expect("a reaction at 0.2 s");
+    m.least_jerk_mps3.expect("a braking lead")[k]
 }
 
 /// FEL on `pts` (braking leads), hold on: within `beyond_max` m/s^3 of 1 s
-/// jerk beyond what each stop needs, the floor engaged fewer than
-/// `floor_max` cycles, at the target.
-fn behind_braking_leads(pts: &[experiment::SweepPoint], beyond_max: f64, floor_max: u32) {
+/// jerk beyond what each stop needs (`need`, or the pattern's own if more),
+/// the floor engaged fewer than `floor_max` cycles, at the target.
+fn behind_braking_leads(
+    pts: &[experiment::SweepPoint],
+    need: fn(&experiment::SweepMetrics) -> f64,
+    beyond_max: f64,
+    floor_max: u32,
+) {
     let base = vplant::Scenario::builtin("step2").unwrap();
     let w = experiment::shipped_weights().unwrap();
     let res = experiment::sweep(&base, pts, &[ControlLaw::Fel], w, || {});
     for x in res.iter().filter(|x| x.hold) {
         let m = &x.metrics;
-        let needed = m.needed_jerk_mps3.unwrap().max(m.pattern_jerk_mps3);
+        let needed = need(m).max(m.pattern_jerk_mps3);
         let beyond = m.jerk_1s_peak_mps3 - needed;
         assert!(
             beyond < beyond_max,
@@ -387,7 +407,35 @@ fn stops_behind_hard_or_noisy_braking_leads_take_little_more_jerk_than_needed() 
         pt(-1.892, 3.8, 0.921, 0.801, 55.59, 0.2067, 1.143),
         pt(-3.942, 159.0, 1.262, 0.690, 51.14, 0.2736, 4.253),
     ];
-    behind_braking_leads(&pts, 0.4, 5);
+    behind_braking_leads(&pts, min_jerk_stop, 0.4, 5);
+}
+
+/// Behind leads braking at 3.6-4.3 m/s^2, where the minimum-jerk stop from
+/// the moving state begins with more than 0.8 m/s^3: each re-plan is the
+/// stop of least jerk at the same peak deceleration
+/// (`plan::LEAST_ONSET_ABOVE_MPS3`). With the minimum-jerk stop these
+/// three were 0.52, 0.61 and 0.75 m/s^3 beyond the least jerk they need
+/// (reacting 0.2 s after the lead), with this 0.26, 0.24 and 0.39.
+#[test]
+fn re_plans_behind_hard_braking_leads_begin_with_the_least_jerk() {
+    let held = |g, m, pad, mu, v0, a, lead| experiment::SweepPoint {
+        torque_held: true,
+        ..point(g, m, pad, mu, v0, a, Some(lead))
+    };
+    let pts = [
+        held(2.812, 56.05, 1.1006, 0.9473, 48.094, 0.15183, 4.2684),
+        held(1.321, 311.39, 1.0303, 0.5117, 54.884, 0.15514, 3.6197),
+        point(
+            -2.055,
+            153.28,
+            1.2442,
+            0.7528,
+            50.588,
+            0.28990,
+            Some(4.8566),
+        ),
+    ];
+    behind_braking_leads(&pts, least_jerk_stop, 0.45, 5);
 }
 
 /// A sweep point with the clutch out, taken as feasible.
