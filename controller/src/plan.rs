@@ -546,6 +546,26 @@ mod tests {
     }
 
     #[test]
+    fn a_steep_minimum_jerk_onset_gives_way_to_the_least_jerk_at_its_peak() {
+        let cfg = ControllerConfig::default();
+        // From constant speed, 12 v0 / T^2 = 1.88 m/s^3: the least-jerk stop
+        // at the same peak, with 0.62 of that jerk, to the same point.
+        let whole = Segment::new(12.0, 0.0, 42.0).unwrap();
+        let p = Plan::from_state(&cfg, 12.0, 0.0, 42.0, f64::INFINITY).unwrap();
+        let Shape::Bounded(t) = p.pattern else {
+            panic!("{:?}", p.pattern)
+        };
+        assert!((t.peak_decel_mps2() - whole.peak_decel_mps2()).abs() < 1e-6);
+        let ratio = t.jerk_mps3() / whole.peak_jerk_mps3();
+        assert!((0.61..0.64).contains(&ratio), "{ratio}");
+        assert!((t.l_m() - 42.0).abs() < 1e-9);
+        // A gentle one (0.19 m/s^3) stays the minimum-jerk stop, tapering
+        // to rest.
+        let p = Plan::from_state(&cfg, 10.0, 0.0, 100.0, f64::INFINITY).unwrap();
+        assert!(matches!(p.pattern, Shape::FromState(_)), "{:?}", p.pattern);
+    }
+
+    #[test]
     fn a_max_is_capped_by_the_brake_capacity() {
         let cfg = ControllerConfig::default();
         // A brake that gives 2 m/s^2 at most: A_max at most 0.8 of that.

@@ -892,7 +892,8 @@ fn md_least_jerk(md: &mut String, stats: &[SweepStats]) {
          use at all (the emergency limit, or the tyres' if less): the deceleration ramped at a constant jerk, held and \
          released (`controller::trapezoid`), begun from the car as it has coasted until the reaction, with where the lead comes \
          to rest known exactly then (`least_jerk_mps3` in summary.json). No controller that reacts no sooner stops with less \
-         jerk, unless it steps its deceleration (the 1 s average lets a step of J count as J). The minimum-jerk stop of the \
+         jerk, unless its deceleration rises in bursts between flat stretches (the 1 s average counts any rise of J within a \
+         second as J, however fast). The minimum-jerk stop of the \
          table above needs more, its jerk greatest at its start. Against the target for the jerk beyond the pattern \
          (p95 <= {JERK_BEYOND_P95_MPS3} m/s³, max <= {JERK_BEYOND_MAX_MPS3} m/s³): the p95 lets {} of the {} feasible runs \
          exceed {JERK_BEYOND_P95_MPS3} m/s³, the max none exceed {JERK_BEYOND_MAX_MPS3} m/s³.\n\n\
