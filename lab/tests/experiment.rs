@@ -410,7 +410,7 @@ fn stops_behind_hard_or_noisy_braking_leads_take_little_more_jerk_than_needed() 
     behind_braking_leads(&pts, min_jerk_stop, 0.4, 5);
 }
 
-/// Behind leads braking at 3.6-4.3 m/s^2, where the minimum-jerk stop from
+/// Behind leads braking at 3.6-4.9 m/s^2, where the minimum-jerk stop from
 /// the moving state begins with more than 0.8 m/s^3: each re-plan is the
 /// stop of least jerk at the same peak deceleration
 /// (`plan::LEAST_ONSET_ABOVE_MPS3`). With the minimum-jerk stop these
