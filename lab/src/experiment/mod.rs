@@ -581,8 +581,9 @@ pub struct SweepPoint {
     /// m/s^2 (None: it stands from the start).
     pub lead_decel_mps2: Option<f64>,
     /// The stop can be made: coasting alone does not stop short of the
-    /// target, and the brake at i_max from the earliest moment anything
-    /// could react stops at or short of it (see [`feasible`]).
+    /// target, and the brake at i_max from the reaction allowed
+    /// (`LEAD_REACTION_S` behind a braking lead) stops at or short of it
+    /// (see [`feasible`]).
     pub feasible: bool,
 }
 
@@ -609,11 +610,13 @@ pub struct SweepMetrics {
     pub pattern_jerk_mps3: f64,
     /// Behind a braking lead, what the stop itself needs: the peak 1 s
     /// jerk (as `jerk_1s_peak_mps3`) of the minimum-jerk stop from the
-    /// earliest moment anything could react (`LEAD_REACTION_S` after the
+    /// reaction the feasibility check allows (`LEAD_REACTION_S` after the
     /// lead begins to brake, the car as it has coasted until then, with
     /// its speed and acceleration) to the target, with where the lead
-    /// comes to rest known exactly then; m/s^3. None behind a standing
-    /// lead (the pattern is that stop).
+    /// comes to rest known exactly then; m/s^3. Not a bound: felbrake
+    /// first plans about 0.2 s after a firm lead's onset, and the
+    /// least-jerk stop needs less (`least_jerk_mps3`). None behind a
+    /// standing lead (the pattern is that stop).
     pub needed_jerk_mps3: Option<f64>,
     /// Behind a braking lead, the least 1 s jerk any stop to the target
     /// needs, begun at each of [`LEAST_JERK_REACTIONS_S`] after the lead
@@ -696,13 +699,15 @@ fn target_x_m(sc: &Scenario) -> f64 {
 /// Whether the stop can be made at all, by the plant model itself (1 ms
 /// steps): (1) the car coasting with the brake off (grade, rolling
 /// resistance, drag, the engine if held) does not come to rest short of the
-/// target, and (2) the brake commanded to `i_max` at the earliest moment
-/// anything could react, through the actuator's dead time, lag and
-/// hysteresis and limited by the tyres, brings the car to rest at or short
-/// of it. The earliest moment is the start for a standing lead and
-/// `LEAD_REACTION_S` after a braking lead begins to brake (nothing can know
-/// of its braking before it begins, and the radar needs a few cycles to see
-/// it).
+/// target, and (2) the brake commanded to `i_max` from the reaction
+/// allowed, through the actuator's dead time, lag and hysteresis and
+/// limited by the tyres, brings the car to rest at or short of it. The
+/// reaction is the start for a standing lead and `LEAD_REACTION_S` after a
+/// braking lead begins to brake (nothing can know of its braking before it
+/// begins, and the radar needs a few cycles to see it): an allowance, not
+/// the earliest moment (felbrake first plans about 0.2 s after a firm
+/// lead's onset): every point called feasible can be stopped even by a
+/// controller that reacts that late.
 pub fn feasible(sc: &Scenario) -> bool {
     let x_t = target_x_m(sc);
     let dt = 1e-3;

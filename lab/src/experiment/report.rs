@@ -816,11 +816,12 @@ fn md_jerk_by_lead(md: &mut String, stats: &[SweepStats]) {
         md,
         "## The jerk behind standing and behind braking leads (hold on)\n\n\
          Behind a braking lead the pattern as first planned is not the stop that has to be made: the lead's stop point comes \
-         closer as it brakes. *What the stop needs* is the peak 1 s jerk of the minimum-jerk stop from the earliest moment \
-         anything could react (0.5 s after the lead begins to brake, from the speed and acceleration the car has coasted to by \
+         closer as it brakes. *What the stop needs* is the peak 1 s jerk of the minimum-jerk stop from the reaction the \
+         feasibility check allows (0.5 s after the lead begins to brake, from the speed and acceleration the car has coasted to by \
          then: downhill with the clutch out it is gathering speed, which the 1 s jerk counts) to the target, as if where \
-         the lead comes to rest were known exactly then (`needed_jerk_mps3` in summary.json): the paper's smoothest stop, \
-         begun as early as any controller could begin it. All figures m/s³, p50 / p95 / max over the feasible points.\n\n\
+         the lead comes to rest were known exactly then (`needed_jerk_mps3` in summary.json): the paper's shape of stop. It is \
+         not a bound: felbrake first plans about 0.2 s after a firm lead's onset, and the least-jerk stop of the next section \
+         needs less. All figures m/s³, p50 / p95 / max over the feasible points.\n\n\
          | law | standing: beyond the pattern | braking: beyond the pattern | braking: what the stop needs beyond the pattern | \
          braking: beyond the larger of the two |\n|---|---|---|---|---|"
     );
@@ -1180,10 +1181,10 @@ pub fn write_sweep(
     let _ = writeln!(
         md,
         "**Feasible** ({fe} of {n} points): coasting alone, brake off (the plant model: grade, rolling resistance, drag, the engine if \
-         held), does not come to rest short of the target, *and* the brake commanded to i_max at the earliest moment anything \
-         could react (the plant model again: the actuator's dead time, lag and hysteresis, the tyres) brings the car to rest at or \
+         held), does not come to rest short of the target, *and* the brake commanded to i_max from the reaction allowed \
+         (the plant model again: the actuator's dead time, lag and hysteresis, the tyres) brings the car to rest at or \
          short of it: from the start behind a standing lead, from {LEAD_REACTION_S} s after a braking lead begins to brake (nothing \
-         can know of it before, and the radar needs a few cycles to see it). Where coasting alone stops short (steep upgrades with the clutch out), no brake can reach the target; the stop \
+         can know of it before, and the radar needs a few cycles to see it; an allowance, not the earliest moment). Where coasting alone stops short (steep upgrades with the clutch out), no brake can reach the target; the stop \
          error figures are over the feasible points, collisions and roll over all.\n"
     );
     let _ = writeln!(
