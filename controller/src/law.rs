@@ -62,7 +62,7 @@ pub fn command(
     dt: f64,
 ) -> LawOut {
     let fw = net.forward(normalise(cfg, p));
-    let mut i_fb = cfg.kp_a_per_mps * e_mps;
+    let mut i_fb = gain_a_per_mps(cfg) * e_mps;
     let mut nan_fallback = false;
     let i_ff = match cfg.law {
         ControlLaw::Fel => {
@@ -76,11 +76,10 @@ pub fn command(
         }
         ControlLaw::FeedbackOnly => 0.0,
         ControlLaw::Pid {
-            kp_a_per_mps,
             ki_a_per_m,
             kd_a_per_mps2,
+            ..
         } => {
-            i_fb = kp_a_per_mps * e_mps;
             let de = pid.e_prev_mps.map_or(0.0, |ep| (e_mps - ep) / dt.max(1e-6));
             let trial = i_fb + ki_a_per_m * (pid.e_int_m + e_mps * dt) + kd_a_per_mps2 * de;
             // Anti-windup: integrate only while not pushing further into a
