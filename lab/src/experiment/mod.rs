@@ -15,6 +15,7 @@ pub mod faults;
 pub mod plot;
 pub mod report;
 
+use controller::plan::Shape;
 use controller::{ControlLaw, Controller, G_MPS2, Network, Pattern};
 use serde::Serialize;
 use vplant::{CycleRecord, Lockstep, Observer, Scenario, ScenarioError, Summary};
@@ -800,7 +801,7 @@ pub fn sweep_scenario(base: &Scenario, p: &SweepPoint) -> Scenario {
 /// begins at constant speed.
 pub fn needed_jerk_mps3(sc: &Scenario) -> Option<f64> {
     stop_jerk_1s_mps3(sc, LEAD_REACTION_S, |v, d, l| {
-        controller::segment::Segment::new(v, d, l).map(|s| (s.duration_s(), Stop::MinJerk(s)))
+        controller::segment::Segment::new(v, d, l).map(Shape::FromState)
     })
 }
 
@@ -822,34 +823,18 @@ pub fn least_jerk_mps3(sc: &Scenario, t_react_s: f64) -> Option<f64> {
         .a_emergency_mps2
         .min(sc.vehicle.tyre_mu * G_MPS2);
     stop_jerk_1s_mps3(sc, t_react_s, |v, d, l| {
-        controller::trapezoid::Trapezoid::new(v, d, l, limit)
-            .map(|t| (t.duration_s(), Stop::LeastJerk(t)))
+        controller::trapezoid::Trapezoid::new(v, d, l, limit).map(Shape::Bounded)
     })
 }
 
-/// A stop from a moving state, of either shape.
-enum Stop {
-    MinJerk(controller::segment::Segment),
-    LeastJerk(controller::trapezoid::Trapezoid),
-}
-
-impl Stop {
-    fn at(&self, t_s: f64) -> controller::PatternPoint {
-        match self {
-            Stop::MinJerk(s) => s.at(t_s),
-            Stop::LeastJerk(t) => t.at(t_s),
-        }
-    }
-}
-
 /// The peak 1 s jerk (as [`SweepMetrics::jerk_1s_peak_mps3`]) of the stop
-/// `plan(v, decel, distance)` gives (with its duration) behind a braking
-/// lead, begun `t_react_s` after the lead brakes from the car as it has
-/// coasted until then, to the target. None behind a standing lead.
+/// `plan(v, decel, distance)` gives behind a braking lead, begun
+/// `t_react_s` after the lead brakes from the car as it has coasted until
+/// then, to the target. None behind a standing lead.
 fn stop_jerk_1s_mps3(
     sc: &Scenario,
     t_react_s: f64,
-    plan: impl Fn(f64, f64, f64) -> Option<(f64, Stop)>,
+    plan: impl Fn(f64, f64, f64) -> Option<Shape>,
 ) -> Option<f64> {
     if sc.lead.v_kph <= 0.0 {
         return None;
@@ -869,11 +854,11 @@ fn stop_jerk_1s_mps3(
         *a10 = sum / 10.0;
     }
     let m = car.motion();
-    let (duration_s, stop) = plan(m.v_mps, -m.a_mps2, target_x_m(sc) - m.x_m)?;
+    let stop = plan(m.v_mps, -m.a_mps2, target_x_m(sc) - m.x_m)?;
     // The acceleration on the grid (the stop's after the reaction, the
     // coast's before it) against its value 1 s earlier, while moving
     // faster than 0.1 m/s.
-    let n = (duration_s / 0.01).ceil() as usize;
+    let n = (stop.duration_s() / 0.01).ceil() as usize;
     let a = |k: usize| -stop.at(k as f64 * 0.01).a_mps2;
     let first = coast.first().copied().unwrap_or(0.0);
     let before = |k: usize| match k.checked_sub(100) {
