@@ -81,6 +81,27 @@ impl Network {
         net
     }
 
+    /// The hidden layer of [`Network::random`] from `seed`, the output layer
+    /// zero: `F = 0` everywhere until learning moves it, and learning can
+    /// (`dF/dw2` is the hidden activations, never all zero, and each unit's
+    /// own random features break the symmetry between them).
+    ///
+    /// felbrake's law starts here, because its `F` is a residual on top of
+    /// the brake model's inverse (see `law::feedforward_share`). A random
+    /// output layer is a random residual: step 1 (30 km/h) trains `F` only
+    /// along its own patterns, and elsewhere it keeps its initial values. From
+    /// [`Network::random`], after step 1 its share of the command was -0.21 A
+    /// at the onset of a stop from 58 km/h (`V_d` 16 m/s, `G_d` 1.2 m/s^2) and
+    /// +0.16 A on its plateau (12 m/s, 2.8 m/s^2), about 0.4 and 0.3 m/s^2 on
+    /// that car's brake; from here, -0.02 and -0.03 A. The sweep's 1 s jerk,
+    /// p50 / p95, went 0.93 / 1.96 -> 0.84 / 1.75 m/s^3 with this start.
+    pub fn residual(seed: u64) -> Self {
+        let mut net = Self::random(seed);
+        net.w2 = Hidden::zeros();
+        net.b2 = 0.0;
+        net
+    }
+
     /// All weights zero.
     pub fn zeros() -> Self {
         Self {
@@ -335,6 +356,31 @@ mod tests {
         let mean = p.iter().sum::<f64>() / p.len() as f64;
         assert!(mean.abs() < 0.3, "mean {mean}");
         assert!(p.iter().any(|w| *w > 0.7) && p.iter().any(|w| *w < -0.7));
+    }
+
+    #[test]
+    fn a_residual_network_starts_at_zero_and_learns() {
+        let random = Network::random(7);
+        let mut net = Network::residual(7);
+        assert_eq!((net.w1, net.b1), (random.w1, random.b1));
+        for x in [
+            Vector2::new(0.0, 0.0),
+            Vector2::new(0.4, 0.9),
+            Vector2::new(1.0, 1.0),
+        ] {
+            assert_eq!(net.forward(x).y, 0.0);
+        }
+        // A step on one point moves F there, and every hidden unit learns
+        // a different weight (the symmetry is broken).
+        let x = Vector2::new(0.5, 0.3);
+        let g = net.gradient(&net.forward(x));
+        assert!(net.apply(&g, 0.1));
+        assert!(net.forward(x).y > 0.0);
+        let w2 = net.w2;
+        assert!(
+            w2.iter().zip(w2.iter().skip(1)).all(|(a, b)| a != b),
+            "{w2:?}"
+        );
     }
 
     /// Central differences against the analytic gradient, for every weight.

@@ -213,7 +213,8 @@ pub fn with_law(sc: &Scenario, law: ControlLaw, learning: bool) -> Scenario {
 pub struct PaperOptions {
     /// Step-1 trials (paper: 20).
     pub step1_trials: u32,
-    /// Seed of the initial weights, uniform in [-1, 1].
+    /// Seed of the initial weights (uniform in [-1, 1]; felbrake's output
+    /// layer zero).
     pub seed: u64,
 }
 
@@ -363,8 +364,11 @@ fn fel_sequence(
     fel_after_step1(mode, net, trials, progress)
 }
 
-/// The paper's step 1 in a mode: weights uniform in [-1, 1] from the seed,
-/// eta 0.001, `step1_trials` trials; returns the weights after the last.
+/// The paper's step 1 in a mode: eta 0.001, `step1_trials` trials, from
+/// weights uniform in [-1, 1] from the seed as in the paper, or in
+/// felbrake's controller from the same hidden layer with the output layer
+/// zero ([`Network::residual`]: its `F` is a residual on the brake model's
+/// inverse); returns the weights after the last.
 fn step1_sequence(
     mode: Mode,
     o: &PaperOptions,
@@ -373,7 +377,10 @@ fn step1_sequence(
 ) -> Result<Network, ScenarioError> {
     let m = mode.name();
     let step1 = mode.apply(builtin("step1")?);
-    let mut net = Network::random(o.seed);
+    let mut net = match mode {
+        Mode::Paper => Network::random(o.seed),
+        Mode::Felbrake => Network::residual(o.seed),
+    };
     for k in 1..=o.step1_trials {
         let (t, c) = run_trial(
             "step1",
