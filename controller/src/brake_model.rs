@@ -13,6 +13,22 @@
 //! brake off (rolling resistance plus grade, negative downhill, minus any
 //! engine force).
 //!
+//! The least squares weigh the prior against a cycle's measurement by the
+//! ratio of their variances (`decel_noise_mps2`). With the noise taken as
+//! 1 m/s^2, the prior weighed as much as eleven cycles of data at 1 MPa:
+//! behind a lead braking at 4.9 m/s^2 (a sweep point, its brake about 1.0
+//! m/s^2 per MPa) the model had 0.67 two cycles into the stop and 0.82
+//! after four, its inverse asked too much current all the while, and the
+//! car braked at 2.0 m/s^2 where the pattern asked 1.0. At 0.3 m/s^2 the
+//! model had 0.96 after two cycles. On the sweep (with
+//! `Network::residual`), the 1 s jerk beyond the pattern's own, max: 2.33
+//! -> 1.63 m/s^3 (behind braking leads; p95 0.92 -> 0.84), behind standing
+//! leads p95 0.23 -> 0.16 but max 0.53 -> 0.67: on a downgrade the model
+//! now holds the grade's pull from the onset (see the lab's
+//! `coasting_and_a_weak_brake_in_t0_add_little_jerk`). Noises of 0.15,
+//! 0.2 and 0.5 m/s^2 gave maxima of 1.49, 1.48 and 2.39, p95 0.61, 0.62
+//! and 0.60.
+//!
 //! With a forgetting factor the estimate follows a change of load or
 //! road within a few seconds; `b` is kept within [0.2, 3] times its prior
 //! and `c` within +-3 m/s^2, so a bad stretch of data cannot make the
@@ -37,13 +53,18 @@ pub struct BrakeModelConfig {
     /// (heavy load, worn pads; the nominal car gives 0.98), so that before
     /// the model has data the feedforward errs on the firm side and the
     /// safety floor's capacity on the low side; the least squares find the
-    /// car's own within about a second of braking.
+    /// car's own within a few cycles of braking (see `decel_noise_mps2`).
     pub decel_per_mpa: f64,
     /// Prior deceleration with the brake off, m/s^2 (rolling resistance on
     /// the flat).
     pub decel_off_mps2: f64,
     /// Forgetting factor of the least squares, per cycle.
     pub forgetting: f64,
+    /// Standard deviation of one cycle's measured deceleration about the
+    /// model, m/s^2: the wheels' own noise (0.06 m/s^2 over 100 ms from
+    /// four wheels at 0.03 km/h) and what the model leaves out within a
+    /// stop (drag changing with speed, the pressure's lag inside a cycle).
+    pub decel_noise_mps2: f64,
 }
 
 impl Default for BrakeModelConfig {
@@ -55,6 +76,7 @@ impl Default for BrakeModelConfig {
             decel_per_mpa: 0.6,
             decel_off_mps2: 0.15,
             forgetting: 0.97,
+            decel_noise_mps2: 0.3,
         }
     }
 }
@@ -69,8 +91,7 @@ pub struct BrakeModel {
     p: [f64; 3],
     /// Forgotten sums of the squared residuals and of their weights: the
     /// residuals' variance, which scales `p` into the estimate's
-    /// covariance. One prior pseudo-measurement of variance 1, the unit
-    /// the prior spread is stated in.
+    /// covariance. One prior pseudo-measurement at the noise's variance.
     e2: [f64; 2],
     updates: u32,
 }
@@ -78,12 +99,14 @@ pub struct BrakeModel {
 impl BrakeModel {
     /// The prior model.
     pub fn new(cfg: BrakeModelConfig) -> Self {
+        // `p` is the covariance in units of the noise's variance.
+        let n2 = cfg.decel_noise_mps2 * cfg.decel_noise_mps2;
         Self {
             cfg,
             theta: [cfg.decel_per_mpa, cfg.decel_off_mps2],
             // Prior spread: b within about +-50 %, c within about 0.5 m/s^2.
-            p: [(0.5 * cfg.decel_per_mpa).powi(2), 0.0, 0.25],
-            e2: [1.0, 1.0],
+            p: [(0.5 * cfg.decel_per_mpa).powi(2) / n2, 0.0, 0.25 / n2],
+            e2: [n2, 1.0],
             updates: 0,
         }
     }
@@ -139,12 +162,14 @@ impl BrakeModel {
             (self.theta[1] + k[1] * err).clamp(-3.0, 3.0),
         ];
         // P <- (P - k phi^T P) / lambda, kept bounded so that it cannot
-        // wind up while the data carry no information.
-        let cap = |x: f64, m: f64| x.clamp(-m, m);
+        // wind up while the data carry no information: at most a variance
+        // of 10 (m/s^2 per MPa)^2.
+        let m = 10.0 / (self.cfg.decel_noise_mps2 * self.cfg.decel_noise_mps2);
+        let cap = |x: f64| x.clamp(-m, m);
         let p = [
-            cap((p00 - k[0] * pp[0]) / lambda, 10.0),
-            cap((p01 - k[0] * pp[1]) / lambda, 10.0),
-            cap((p11 - k[1] * pp[1]) / lambda, 10.0),
+            cap((p00 - k[0] * pp[0]) / lambda),
+            cap((p01 - k[0] * pp[1]) / lambda),
+            cap((p11 - k[1] * pp[1]) / lambda),
         ];
         let e2 = [lambda * self.e2[0] + err * err, lambda * self.e2[1] + 1.0];
         if theta.iter().chain(&p).chain(&e2).all(|x| x.is_finite()) {
@@ -246,6 +271,30 @@ mod tests {
             "{up:?}: {} vs {want}",
             up.hold_current_a(0.3)
         );
+    }
+
+    #[test]
+    fn weighed_by_the_noise_the_data_outweigh_the_prior_within_cycles() {
+        // A nominal brake (1.0 m/s^2 per MPa against the prior's 0.6) on a
+        // 2 % downgrade: a second of coasting, then three cycles of a
+        // rising pressure.
+        let run = |noise: f64| {
+            let cfg = BrakeModelConfig {
+                decel_noise_mps2: noise,
+                ..BrakeModelConfig::default()
+            };
+            let mut m = BrakeModel::new(cfg);
+            let c = -0.05;
+            for p in [0.0; 10].into_iter().chain([0.5, 1.0, 1.5]) {
+                m.observe(p, 1.0 * p + c);
+            }
+            m.decel_per_mpa()
+        };
+        let found = run(BrakeModelConfig::default().decel_noise_mps2);
+        assert!((found - 1.0).abs() < 0.1, "{found}");
+        // Taken as 1 m/s^2, the prior outweighs them.
+        let slow = run(1.0);
+        assert!(slow < 0.85, "{slow}");
     }
 
     #[test]

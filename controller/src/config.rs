@@ -398,6 +398,7 @@ impl ControllerConfig {
         c.within("brake.decel_per_mpa", b.decel_per_mpa, 0.01, 20.0);
         c.within("brake.decel_off_mps2", b.decel_off_mps2, -3.0, 3.0);
         c.within("brake.forgetting", b.forgetting, 0.8, 1.0);
+        c.within("brake.decel_noise_mps2", b.decel_noise_mps2, 0.01, 3.0);
         for (key, v) in [
             ("i_hold_a", self.i_hold_a),
             ("i_fallback_a", self.i_fallback_a),

@@ -276,25 +276,36 @@ fn the_least_jerk_behind_a_braking_lead_bounds_the_minimum_jerk_stop() {
 /// while T0 still lasts). Before the pattern was scaled to the coasting car
 /// without a slack, the first added 0.37 m/s^3; before a plan beyond the
 /// brake's capacity share was made again in T0, the second 0.77 (the
-/// safety floor took over on the way).
+/// safety floor took over on the way), and it must not take over now.
+///
+/// The second is allowed more (0.45): on its -5.6 % grade the car coasts
+/// faster at 0.37 m/s^2, and the brake model, which finds the grade's pull
+/// within a few cycles (`BrakeModelConfig::decel_noise_mps2`), holds it
+/// from the onset, so the 1 s window there spans -0.37 m/s^2 to the
+/// pattern's ramp: 0.38 beyond the pattern's own (under 0.2 while the
+/// model took seconds to find the grade and the car ran on ahead of `V_d`,
+/// the feedback braking it gradually).
 #[test]
 fn coasting_and_a_weak_brake_in_t0_add_little_jerk() {
     let base = vplant::Scenario::builtin("step2").unwrap();
     let point = |g, m, pad, mu, v0, a| point(g, m, pad, mu, v0, a, None);
     let pts = [
-        point(0.0, 0.0, 1.0, 0.8, 30.0, 0.2),
-        point(-5.6, 345.0, 0.78, 0.97, 41.0, 0.271),
+        (point(0.0, 0.0, 1.0, 0.8, 30.0, 0.2), 0.2),
+        (point(-5.6, 345.0, 0.78, 0.97, 41.0, 0.271), 0.45),
     ];
     let w = experiment::shipped_weights().unwrap();
-    let res = experiment::sweep(&base, &pts, &[ControlLaw::Fel], w, || {});
+    let (points, bounds): (Vec<_>, Vec<f64>) = pts.into_iter().unzip();
+    let res = experiment::sweep(&base, &points, &[ControlLaw::Fel], w, || {});
     for x in res.iter().filter(|x| x.hold) {
         let m = &x.metrics;
+        let k = points.iter().position(|p| *p == x.point).expect("a point");
         let beyond = m.jerk_1s_peak_mps3 - m.pattern_jerk_mps3;
         assert!(
-            beyond < 0.2,
+            beyond < bounds[k],
             "{:?}: {beyond:.2} m/s^3 beyond the pattern's",
             x.point
         );
+        assert_eq!(m.floor_cycles, 0, "{:?}: {m:?}", x.point);
         assert!(m.stop_error_m.abs() < 0.05, "{:?}: {m:?}", x.point);
     }
 }
@@ -414,16 +425,18 @@ fn stops_behind_hard_or_noisy_braking_leads_take_little_more_jerk_than_needed() 
 /// the moving state begins with more than 0.8 m/s^3: each re-plan is the
 /// stop of least jerk at the same peak deceleration
 /// (`plan::LEAST_ONSET_ABOVE_MPS3`). With the minimum-jerk stop these two
-/// are 0.34 and 0.28 m/s^3 beyond the least jerk they need (reacting 0.2 s
-/// after the lead), with this 0.17 and 0.17.
+/// are 0.47 and 0.44 m/s^3 beyond the least jerk they need (reacting 0.2 s
+/// after the lead), with this 0.19 and 0.14.
 ///
 /// A third point (50.6 km/h, -2.1 %, a lead braking at 4.9 m/s^2) was 0.39
-/// here and is now 0.72, with or without the least-jerk onset: what it adds
-/// is not the re-plans' shape but the first cycles of braking, commanded on
+/// here and is now 0.51 (0.58 without the least-jerk onset): what it adds
+/// is not the re-plans' shape but the first cycle of braking, commanded on
 /// the brake model's prior (the weakest brake expected, 0.6 m/s^2 per MPa,
-/// on a brake of about 1.0) while the model learns the brake. The network
+/// on a brake of about 1.0) before any pressure was measured. The network
 /// that step 1 had left from random output weights cancelled some of that
-/// by chance at this point (`Network::residual`).
+/// by chance at this point (`Network::residual`), and until the model
+/// weighed its data by their noise (`BrakeModelConfig::decel_noise_mps2`)
+/// the prior lasted several cycles (0.72).
 #[test]
 fn re_plans_behind_hard_braking_leads_begin_with_the_least_jerk() {
     let held = |g, m, pad, mu, v0, a, lead| experiment::SweepPoint {
