@@ -131,6 +131,18 @@ pub fn learn(cfg: &ControllerConfig, net: &mut Network, out: &LawOut) -> bool {
     net.apply(&g, step)
 }
 
+/// The weights a fresh network of `cfg`'s law starts from, drawn from
+/// `seed`: in felbrake's law (`gap_feedback`) [`Network::residual`], `F =
+/// 0`, since its `F` is a residual on the brake model's inverse; in the
+/// paper's, [`Network::random`], the whole feedforward.
+pub fn initial_network(cfg: &ControllerConfig, seed: u64) -> Network {
+    if cfg.gap_feedback {
+        Network::residual(seed)
+    } else {
+        Network::random(seed)
+    }
+}
+
 /// The network's share of the command in felbrake's law, `sigma = G_d /
 /// g_norm` within [0, 1].
 ///

@@ -242,18 +242,11 @@ pub struct Controller {
 }
 
 impl Controller {
-    /// A controller in Standby with freshly initialised weights: felbrake's
-    /// law (`gap_feedback`) from [`Network::residual`], `F = 0`; the paper's
-    /// from [`Network::random`]. The configuration is used as given;
-    /// callers validate it first.
+    /// A controller in Standby with freshly initialised weights
+    /// ([`law::initial_network`] from `network.seed`). The configuration is
+    /// used as given; callers validate it first.
     pub fn new(cfg: ControllerConfig) -> Self {
-        let seed = cfg.network.seed;
-        let net = if cfg.gap_feedback {
-            Network::residual(seed)
-        } else {
-            Network::random(seed)
-        };
-        Self::with_network(cfg, net)
+        Self::with_network(cfg, law::initial_network(&cfg, cfg.network.seed))
     }
 
     /// A controller in Standby with the given weights.

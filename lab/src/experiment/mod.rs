@@ -365,10 +365,10 @@ fn fel_sequence(
 }
 
 /// The paper's step 1 in a mode: eta 0.001, `step1_trials` trials, from
-/// weights uniform in [-1, 1] from the seed as in the paper, or in
-/// felbrake's controller from the same hidden layer with the output layer
-/// zero ([`Network::residual`]: its `F` is a residual on the brake model's
-/// inverse); returns the weights after the last.
+/// the mode's initial weights drawn from the seed
+/// (`controller::law::initial_network`: uniform in [-1, 1] as in the
+/// paper, felbrake's with the output layer zero); returns the weights
+/// after the last.
 fn step1_sequence(
     mode: Mode,
     o: &PaperOptions,
@@ -377,10 +377,7 @@ fn step1_sequence(
 ) -> Result<Network, ScenarioError> {
     let m = mode.name();
     let step1 = mode.apply(builtin("step1")?);
-    let mut net = match mode {
-        Mode::Paper => Network::random(o.seed),
-        Mode::Felbrake => Network::residual(o.seed),
-    };
+    let mut net = controller::law::initial_network(&step1.controller, o.seed);
     for k in 1..=o.step1_trials {
         let (t, c) = run_trial(
             "step1",
