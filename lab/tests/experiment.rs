@@ -182,6 +182,34 @@ fn a_reduced_sweep_has_no_collision_and_no_roll_away() {
         "{}",
         on.p95_target_allows
     );
+    // The plan's own 1 s jerk, measured on every run (each one brakes).
+    // Behind a standing lead on the flat with the speed held, the plan is
+    // the paper's pattern from constant speed, re-anchored to the radar:
+    // its 1 s jerk is near the pattern's own peak (1.5 A_max^2 / V_in).
+    let mut flat = 0;
+    for x in res.iter().filter(|x| x.point.feasible) {
+        let m = &x.metrics;
+        assert!(m.plan_jerk_1s_mps3 > 0.0, "{:?}: {m:?}", x.point);
+        if x.point.lead_decel_mps2.is_none() && x.point.torque_held && x.point.grade_pct.abs() < 2.0
+        {
+            flat += 1;
+            let ratio = m.plan_jerk_1s_mps3 / m.pattern_jerk_mps3;
+            assert!((0.75..1.3).contains(&ratio), "{ratio}: {:?}", x.point);
+        }
+    }
+    assert!(flat > 0, "no standing lead on the flat with the speed held");
+    // Its parts add up to the jerk beyond the pattern, and the runs the
+    // target's p95 counts are those more than its figure beyond it.
+    let parts = &on.jerk_parts;
+    let (stop, plan, car, all) = parts.over_p95_target_means_mps3;
+    assert!((stop + plan + car - all).abs() < 1e-9, "{parts:?}");
+    let over = res
+        .iter()
+        .filter(|x| x.hold && x.point.feasible)
+        .filter(|x| x.metrics.jerk_1s_peak_mps3 - x.metrics.pattern_jerk_mps3 > 0.3)
+        .count();
+    assert_eq!(parts.over_p95_target, over, "{parts:?}");
+    assert!(parts.stop_mps3.0 >= 0.0, "{parts:?}");
 }
 
 /// What a stop behind a braking lead needs: the minimum-jerk stop from the

@@ -631,6 +631,13 @@ pub struct SweepMetrics {
     /// sooner, where `needed_jerk_mps3` is the paper's shape of stop (whose
     /// jerk is greatest at its start). None behind a standing lead.
     pub least_jerk_mps3: Option<[f64; 3]>,
+    /// Peak rate of change over 1 s of the deceleration the controller
+    /// asked for (`G_d` as it followed its plans: re-plans, re-anchoring
+    /// and the speed scale included), on its own cycles while braking,
+    /// m/s^3: the jerk of what the car was made to follow.
+    /// `jerk_1s_peak_mps3` minus this is what following it added (the
+    /// brake's lag, the model's errors, the feedback).
+    pub plan_jerk_1s_mps3: f64,
     /// Peak deceleration averaged over 2 s, m/s^2.
     pub decel_2s_peak_mps2: f64,
     /// How far the car moved after first coming to rest, m.
@@ -889,8 +896,16 @@ struct SweepObserver {
     head: usize,
     braking: bool,
     rest_x: Option<f64>,
+    /// The deceleration asked for in the last cycles and their times, ns
+    /// (ring; 0 asked outside Braking).
+    asked: [(u64, f64); ASKED_CYCLES],
+    asked_head: usize,
     m: SweepMetrics,
 }
+
+/// Cycles of asked deceleration kept: over a second of 100 ms cycles, with
+/// room for a late one.
+const ASKED_CYCLES: usize = 16;
 
 impl SweepObserver {
     fn new() -> Self {
@@ -902,6 +917,8 @@ impl SweepObserver {
             head: 0,
             braking: false,
             rest_x: None,
+            asked: [(0, 0.0); ASKED_CYCLES],
+            asked_head: 0,
             m: SweepMetrics {
                 stop_error_m: f64::NAN,
                 min_gap_m: f64::INFINITY,
@@ -909,6 +926,7 @@ impl SweepObserver {
                 pattern_jerk_mps3: f64::NAN,
                 needed_jerk_mps3: None,
                 least_jerk_mps3: None,
+                plan_jerk_1s_mps3: 0.0,
                 decel_2s_peak_mps2: 0.0,
                 rolled_after_stop_m: 0.0,
                 stopped: false,
@@ -930,6 +948,22 @@ impl Observer for SweepObserver {
             }
         }
         self.m.floor_cycles += u32::from(o.flags.floor_active);
+        let braking_now = o.state == controller::CtrlState::Braking;
+        let g = if braking_now { o.a_des_mps2 } else { 0.0 };
+        // The newest cycle at least a second old (to within a millisecond
+        // of the cycle's jitter).
+        let then = r.t_ns.checked_sub(999_000_000).and_then(|t_then| {
+            self.asked
+                .iter()
+                .filter(|(t, _)| *t > 0 && *t <= t_then)
+                .max_by_key(|(t, _)| *t)
+                .map(|&(_, g)| g)
+        });
+        if braking_now && let Some(g_then) = then {
+            self.m.plan_jerk_1s_mps3 = self.m.plan_jerk_1s_mps3.max((g - g_then).abs());
+        }
+        self.asked[self.asked_head] = (r.t_ns.max(1), g);
+        self.asked_head = (self.asked_head + 1) % ASKED_CYCLES;
     }
     fn on_step(&mut self, t: &vplant::Truth) {
         if self.braking {

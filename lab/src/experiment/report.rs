@@ -879,6 +879,120 @@ fn least_beyond_pattern_mps3(r: &SweepResult, k: usize) -> f64 {
         .map_or(f64::NAN, |l| l[k] - r.metrics.pattern_jerk_mps3)
 }
 
+/// A run's jerk beyond the pattern in three parts that add up to it, m/s^3:
+/// what the stop itself needs beyond the pattern (behind a braking lead,
+/// its least jerk at the reaction [`FIGURE_REACTION_S`], if more; 0 behind
+/// a standing lead), what the controller's plan asks beyond that
+/// (`plan_jerk_1s_mps3` against the larger of the two), and what the car
+/// adds in following the plan. NaN behind a braking lead with no stop to
+/// the target.
+fn jerk_parts_mps3(r: &SweepResult) -> (f64, f64, f64) {
+    let m = &r.metrics;
+    let k = super::LEAST_JERK_REACTIONS_S
+        .iter()
+        .position(|&t| t == FIGURE_REACTION_S)
+        .unwrap_or(0);
+    // f64::max would take a NaN (no stop to the target) for 0.
+    let least = least_beyond_pattern_mps3(r, k);
+    let stop = if least.is_nan() {
+        least
+    } else {
+        least.max(0.0)
+    };
+    let needs = m.pattern_jerk_mps3 + stop;
+    (
+        stop,
+        m.plan_jerk_1s_mps3 - needs,
+        m.jerk_1s_peak_mps3 - m.plan_jerk_1s_mps3,
+    )
+}
+
+/// The jerk beyond the pattern, split as [`jerk_parts_mps3`] does.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct JerkParts {
+    /// What the stop itself needs beyond the pattern, p50, p95, max, m/s^3.
+    pub stop_mps3: (f64, f64, f64),
+    /// What the plan asks beyond what the stop needs, p50, p95, max, m/s^3.
+    pub plan_mps3: (f64, f64, f64),
+    /// What the car adds to its plan, p50, p95, max, m/s^3.
+    pub car_mps3: (f64, f64, f64),
+    /// Runs more than the target's p95 figure beyond the pattern.
+    pub over_p95_target: usize,
+    /// Their means of the three parts and of the whole, which the parts add
+    /// up to: stop, plan, car, total, m/s^3.
+    pub over_p95_target_means_mps3: (f64, f64, f64, f64),
+}
+
+impl JerkParts {
+    fn of(fe: &[&&SweepResult]) -> Self {
+        let parts: Vec<(f64, f64, f64)> = fe
+            .iter()
+            .map(|r| jerk_parts_mps3(r))
+            .filter(|p| p.0.is_finite() && p.1.is_finite() && p.2.is_finite())
+            .collect();
+        let over: Vec<&(f64, f64, f64)> = parts
+            .iter()
+            .filter(|p| p.0 + p.1 + p.2 > JERK_BEYOND_P95_MPS3)
+            .collect();
+        let n = over.len().max(1) as f64;
+        let mean = |f: &dyn Fn(&(f64, f64, f64)) -> f64| over.iter().map(|p| f(p)).sum::<f64>() / n;
+        Self {
+            stop_mps3: quantiles(parts.iter().map(|p| p.0).collect()),
+            plan_mps3: quantiles(parts.iter().map(|p| p.1).collect()),
+            car_mps3: quantiles(parts.iter().map(|p| p.2).collect()),
+            over_p95_target: over.len(),
+            over_p95_target_means_mps3: (
+                mean(&|p| p.0),
+                mean(&|p| p.1),
+                mean(&|p| p.2),
+                mean(&|p| p.0 + p.1 + p.2),
+            ),
+        }
+    }
+}
+
+/// Where each law's jerk beyond the pattern comes from: the stop, the plan,
+/// the car.
+fn md_jerk_parts(md: &mut String, stats: &[SweepStats]) {
+    let _ = writeln!(
+        md,
+        "## Where the jerk beyond the pattern comes from (hold on)\n\n\
+         Each run's jerk beyond the pattern is split into three parts that add up to it. *The stop*: what the stop \
+         itself needs beyond the pattern as first planned, behind a braking lead its least jerk reacting \
+         {FIGURE_REACTION_S} s after the lead brakes (the table above), if more, and 0 behind a standing lead. \
+         *The plan*: how much more the controller's own plan asks, as the 1 s jerk of the deceleration it asked \
+         for on its 100 ms cycles, re-plans, re-anchoring and the speed scale included (`plan_jerk_1s_mps3` in \
+         summary.json); this part is below 0 where the plan asks less than the stop's least, which a plan made \
+         before the lead's stop point is known can. *The car*: how much more the car's own 1 s jerk is than its \
+         plan's, which the brake's lag, the brake model's errors and the feedback add, or take off where the \
+         brake's lag smooths the plan's steps. The last columns are the runs the target's p95 counts, more than \
+         {JERK_BEYOND_P95_MPS3} m/s³ beyond the pattern, and the mean of each part over them, which add up to \
+         their mean.\n\n\
+         | law | the stop, p50 / p95 / max | the plan, p50 / p95 / max | the car, p50 / p95 / max | runs over \
+         {JERK_BEYOND_P95_MPS3} | their means: the stop, the plan, the car: all |\n\
+         |---|---|---|---|---|---|"
+    );
+    let t = |q: (f64, f64, f64)| format!("{:.2} / {:.2} / {:.2}", q.0, q.1, q.2);
+    for s in stats.iter().filter(|s| s.hold) {
+        let p = &s.jerk_parts;
+        let m = p.over_p95_target_means_mps3;
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {} | {} | {:.2}, {:.2}, {:.2}: {:.2} |",
+            s.law,
+            t(p.stop_mps3),
+            t(p.plan_mps3),
+            t(p.car_mps3),
+            p.over_p95_target,
+            m.0,
+            m.1,
+            m.2,
+            m.3
+        );
+    }
+    let _ = writeln!(md);
+}
+
 /// Whether the jerk target can be met behind braking leads at all: the
 /// least jerk any stop needs against the pattern's, by reaction, and each
 /// law against it.
@@ -978,6 +1092,9 @@ pub struct SweepStats {
     /// Behind braking leads, jerk_1s_peak - max(pattern_jerk, least jerk
     /// begun at the lead's onset), m/s^3.
     pub jerk_beyond_least_braking_mps3: (f64, f64, f64),
+    /// The jerk beyond the pattern in its parts: the stop, the plan, the
+    /// car.
+    pub jerk_parts: JerkParts,
     /// decel_2s_peak p50, p95, max over the feasible runs, m/s^2.
     pub decel_2s_peak_mps2: (f64, f64, f64),
     /// Peak jerk of 10 ms averages (the command's steps show here, not in
@@ -1062,6 +1179,7 @@ pub fn sweep_stats(results: &[SweepResult], laws: &[ControlLaw]) -> Vec<SweepSta
                         r.metrics.jerk_1s_peak_mps3 - l[0].max(r.metrics.pattern_jerk_mps3)
                     })
                 }),
+                jerk_parts: JerkParts::of(&fe),
                 decel_2s_peak_mps2: q(&|r| r.metrics.decel_2s_peak_mps2),
                 peak_jerk_10ms_mps3: q(&|r| r.metrics.peak_jerk_mps3),
                 not_stopped_feasible: fe.iter().filter(|r| !r.metrics.stopped).count(),
@@ -1279,6 +1397,7 @@ pub fn write_sweep(
     );
     md_jerk_by_lead(&mut md, &stats);
     md_least_jerk(&mut md, &stats);
+    md_jerk_parts(&mut md, &stats);
     for (name, cap) in [
         ("fig_sweep_stop_error", "Distribution of |stop error|"),
         (
