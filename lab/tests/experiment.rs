@@ -297,6 +297,40 @@ fn the_least_jerk_behind_a_braking_lead_bounds_the_minimum_jerk_stop() {
     }
 }
 
+/// Where the brake at full current cannot give the emergency limit (worn
+/// pads, a heavy load), the least jerk is that of the stop within the
+/// brake's own deceleration, more than within the limit alone: no
+/// controller brakes harder than its brake.
+#[test]
+fn a_weak_brake_s_least_jerk_is_within_its_own_deceleration() {
+    let base = vplant::Scenario::builtin("step2").unwrap();
+    let mut p = experiment::sweep_points(1, 3)[0];
+    (p.lead_decel_mps2, p.grade_pct, p.torque_held) = (Some(4.0), 0.0, true);
+    (p.pad_mu_scale, p.added_mass_kg, p.v0_kph, p.tyre_mu) = (0.7, 400.0, 40.0, 1.0);
+    let sc = experiment::sweep_scenario(&base, &p);
+    let car = vplant::vehicle::Vehicle::new(sc.vehicle, sc.road, sc.drive);
+    let p_full = sc.actuator.rising_pressure_pa(sc.controller.i_max_a);
+    // With the speed held on the flat the drive balances the resistances.
+    let brake = car.brake_force_n(p_full) / car.mass_kg();
+    let limit = sc.controller.a_emergency_mps2;
+    assert!(brake < 0.7 * limit, "{brake} against {limit}");
+    let v0 = sc.vehicle.v0_kph / 3.6;
+    let t_react = sc.lead.brake_at_s + experiment::LEAD_REACTION_S;
+    let lead_rest = sc.lead.distance_m + v0 * sc.lead.brake_at_s + v0 * v0 / 8.0;
+    let l = lead_rest - sc.controller.stop_gap_m - v0 * t_react;
+    let ramp = |a: f64| {
+        let t = controller::trapezoid::Trapezoid::new(v0, 0.0, l, a).unwrap();
+        t.jerk_mps3().min(t.peak_decel_mps2())
+    };
+    let least = experiment::least_jerk_mps3(&sc, experiment::LEAD_REACTION_S).unwrap();
+    assert!(
+        (least - ramp(brake)).abs() < 0.03 * ramp(brake),
+        "{least} against {} within the brake's {brake} m/s^2",
+        ramp(brake)
+    );
+    assert!(least > 1.2 * ramp(limit), "{least} against {}", ramp(limit));
+}
+
 /// Behind a standing lead the stop adds little jerk to the pattern's own
 /// where the brake cannot help at the start (the clutch out: the car
 /// coasts off speed through T0) and where the brake turns out weaker than

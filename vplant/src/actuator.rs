@@ -49,6 +49,12 @@ impl ActuatorParams {
     fn static_pressure(&self, i_play_a: f64) -> f64 {
         (self.gain_pa_per_a * (i_play_a - self.i_dead_a)).clamp(0.0, self.p_max_pa)
     }
+
+    /// The steady pressure a current `i_a` builds from below (the rising
+    /// branch), Pa.
+    pub fn rising_pressure_pa(&self, i_a: f64) -> f64 {
+        self.static_pressure(i_a - self.hysteresis_a / 2.0)
+    }
 }
 
 /// The actuator's state.

@@ -626,7 +626,8 @@ pub struct SweepMetrics {
     /// Behind a braking lead, the least 1 s jerk any stop to the target
     /// needs, begun at each of [`LEAST_JERK_REACTIONS_S`] after the lead
     /// begins to brake: the stop of least peak jerk within the emergency
-    /// limit ([`least_jerk_mps3`]), with where the lead comes to rest known
+    /// limit, the tyres' and the brake's ([`least_jerk_mps3`]), with where
+    /// the lead comes to rest known
     /// exactly then; m/s^3. A bound on every controller that reacts no
     /// sooner, where `needed_jerk_mps3` is the paper's shape of stop (whose
     /// jerk is greatest at its start). None behind a standing lead.
@@ -811,7 +812,7 @@ pub fn sweep_scenario(base: &Scenario, p: &SweepPoint) -> Scenario {
 /// begins accelerating at 0.3 m/s^2 needs about 0.3 m/s^3 more than one that
 /// begins at constant speed.
 pub fn needed_jerk_mps3(sc: &Scenario) -> Option<f64> {
-    stop_jerk_1s_mps3(sc, LEAD_REACTION_S, |v, d, l| {
+    stop_jerk_1s_mps3(sc, LEAD_REACTION_S, |v, d, l, _| {
         controller::segment::Segment::new(v, d, l).map(Shape::FromState)
     })
 }
@@ -825,27 +826,34 @@ pub const LEAST_JERK_REACTIONS_S: [f64; 3] = [0.0, 0.2, LEAD_REACTION_S];
 
 /// [`SweepMetrics::least_jerk_mps3`] of a scenario at reaction
 /// `t_react_s`: the stop of least peak jerk to the target within the
-/// deceleration the car may use at all (the emergency limit, or the tyres'
-/// if less), begun from the car as it has coasted until then. None behind
-/// a standing lead, or where no such stop reaches the target.
+/// deceleration the car may use at all (the emergency limit, or if less the
+/// tyres' or the brake's at the controller's full current, as the car is
+/// then), begun from the car as it has coasted until then. None behind a
+/// standing lead, or where no such stop reaches the target.
 pub fn least_jerk_mps3(sc: &Scenario, t_react_s: f64) -> Option<f64> {
     let limit = sc
         .controller
         .a_emergency_mps2
         .min(sc.vehicle.tyre_mu * G_MPS2);
-    stop_jerk_1s_mps3(sc, t_react_s, |v, d, l| {
-        controller::trapezoid::Trapezoid::new(v, d, l, limit).map(Shape::Bounded)
+    let p_full_pa = sc.actuator.rising_pressure_pa(sc.controller.i_max_a);
+    stop_jerk_1s_mps3(sc, t_react_s, |v, d, l, car| {
+        // The brake at full pressure, one plant step on from the car as it
+        // is (its drive, grade, drag and tyres included).
+        let mut braked = car.clone();
+        braked.step(p_full_pa, 1e-3);
+        let full = -braked.motion().a_mps2;
+        controller::trapezoid::Trapezoid::new(v, d, l, limit.min(full)).map(Shape::Bounded)
     })
 }
 
 /// The peak 1 s jerk (as [`SweepMetrics::jerk_1s_peak_mps3`]) of the stop
-/// `plan(v, decel, distance)` gives behind a braking lead, begun
+/// `plan(v, decel, distance, car)` gives behind a braking lead, begun
 /// `t_react_s` after the lead brakes from the car as it has coasted until
 /// then, to the target. None behind a standing lead.
 fn stop_jerk_1s_mps3(
     sc: &Scenario,
     t_react_s: f64,
-    plan: impl Fn(f64, f64, f64) -> Option<Shape>,
+    plan: impl Fn(f64, f64, f64, &vplant::vehicle::Vehicle) -> Option<Shape>,
 ) -> Option<f64> {
     if sc.lead.v_kph <= 0.0 {
         return None;
@@ -865,7 +873,7 @@ fn stop_jerk_1s_mps3(
         *a10 = sum / 10.0;
     }
     let m = car.motion();
-    let stop = plan(m.v_mps, -m.a_mps2, target_x_m(sc) - m.x_m)?;
+    let stop = plan(m.v_mps, -m.a_mps2, target_x_m(sc) - m.x_m, &car)?;
     // The acceleration on the grid (the stop's after the reaction, the
     // coast's before it) against its value 1 s earlier, while moving
     // faster than 0.1 m/s.

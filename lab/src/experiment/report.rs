@@ -1004,7 +1004,7 @@ fn md_least_jerk(md: &mut String, stats: &[SweepStats]) {
         md,
         "## The least jerk a stop behind a braking lead needs (hold on)\n\n\
          *The least jerk* is the 1 s jerk of the stop of least peak jerk to the target within the deceleration the car may \
-         use at all (the emergency limit, or the tyres' if less): the deceleration ramped at a constant jerk, held and \
+         use at all (the emergency limit, or if less the tyres' or the brake's at full current): the deceleration ramped at a constant jerk, held and \
          released (`controller::trapezoid`), begun from the car as it has coasted until the reaction, with where the lead comes \
          to rest known exactly then (`least_jerk_mps3` in summary.json). No controller that reacts no sooner stops with less \
          jerk, unless its deceleration rises in bursts between flat stretches (the 1 s average counts any rise of J within a \
