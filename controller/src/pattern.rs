@@ -116,6 +116,11 @@ impl Pattern {
     pub fn duration_s(&self) -> f64 {
         self.t0_s + 2.0 * self.t1_s
     }
+    /// The largest jerk on the way, halfway up the rising ramp (A5, and
+    /// down the falling one), `1.5 A_max / T1 = 1.5 A_max^2 / V_in`, m/s^3.
+    pub fn peak_jerk_mps3(&self) -> f64 {
+        1.5 * self.a_max_mps2 / self.t1_s
+    }
 
     /// The desired velocity, deceleration and distance at `t_s` after the
     /// start; before the start it is the start, after the end the car rests
@@ -179,6 +184,23 @@ mod tests {
         assert!((p.t1_s() - 4.2517).abs() < 1e-4, "T1 {}", p.t1_s());
         assert!((p.t0_s() - 0.5483).abs() < 1e-4, "T0 {}", p.t0_s());
         assert_eq!(format!("{:.3} {:.3}", p.t0_s(), p.t1_s()), "0.548 4.252");
+    }
+
+    #[test]
+    fn the_peak_jerk_is_halfway_up_each_ramp() {
+        let p = paper();
+        let v = 8.3333f64;
+        assert!((p.peak_jerk_mps3() - 1.5 * 1.96 * 1.96 / (30.0 / 3.6)).abs() < 1e-12);
+        // The sampled jerk never exceeds it and reaches it at T0 + T1 / 2.
+        let dt = 1e-4;
+        let jerk = |t: f64| (p.at(t + dt).a_mps2 - p.at(t).a_mps2) / dt;
+        let (mut worst, n) = (0.0f64, 2000);
+        for k in 0..n {
+            worst = worst.max(jerk(p.duration_s() * k as f64 / n as f64).abs());
+        }
+        assert!(worst <= p.peak_jerk_mps3() * (1.0 + 1e-3), "{worst}");
+        let mid = jerk(p.t0_s() + 0.5 * p.t1_s() - 0.5 * dt);
+        assert!((mid - p.peak_jerk_mps3()).abs() < 1e-3 * v, "{mid}");
     }
 
     #[test]

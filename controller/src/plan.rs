@@ -142,6 +142,15 @@ impl Shape {
             Shape::Bounded(t) => t.duration_s(),
         }
     }
+    /// The largest jerk on the way, m/s^3: what following the stop exactly
+    /// costs.
+    pub fn peak_jerk_mps3(&self) -> f64 {
+        match self {
+            Shape::MinJerk(p) => p.peak_jerk_mps3(),
+            Shape::FromState(s) => s.peak_jerk_mps3(),
+            Shape::Bounded(t) => t.jerk_mps3(),
+        }
+    }
 }
 
 /// The stop being followed.
@@ -458,6 +467,21 @@ mod tests {
     use super::*;
 
     const V0: f64 = 30.0 / 3.6;
+
+    #[test]
+    fn each_shape_s_peak_jerk_is_its_own() {
+        let cfg = ControllerConfig::default();
+        let p = Plan::new(&cfg, V0, 40.0, f64::INFINITY).unwrap();
+        let Shape::MinJerk(pattern) = p.pattern else {
+            panic!("{p:?}")
+        };
+        let formula = 1.5 * pattern.a_max_mps2() * pattern.a_max_mps2() / V0;
+        assert!((p.pattern.peak_jerk_mps3() - formula).abs() < 1e-12);
+        let s = Segment::new(10.0, 1.0, 40.0).unwrap();
+        assert_eq!(Shape::FromState(s).peak_jerk_mps3(), s.peak_jerk_mps3());
+        let t = Trapezoid::new(10.0, 0.0, 25.0, 3.0).unwrap();
+        assert_eq!(Shape::Bounded(t).peak_jerk_mps3(), t.jerk_mps3());
+    }
 
     #[test]
     fn plans_re_plans_and_raises() {

@@ -190,11 +190,16 @@ fn a_reduced_sweep_has_no_collision_and_no_roll_away() {
     for x in res.iter().filter(|x| x.point.feasible) {
         let m = &x.metrics;
         assert!(m.plan_jerk_1s_mps3 > 0.0, "{:?}: {m:?}", x.point);
+        assert!(m.first_plan_jerk_mps3 > 0.0, "{:?}: {m:?}", x.point);
         if x.point.lead_decel_mps2.is_none() && x.point.torque_held && x.point.grade_pct.abs() < 2.0
         {
             flat += 1;
             let ratio = m.plan_jerk_1s_mps3 / m.pattern_jerk_mps3;
             assert!((0.75..1.3).contains(&ratio), "{ratio}: {:?}", x.point);
+            // There the first plan is the paper's pattern, whose own peak
+            // jerk is the formula's.
+            let own = m.first_plan_jerk_mps3 / m.pattern_jerk_mps3;
+            assert!((own - 1.0).abs() < 0.01, "{own}: {:?}", x.point);
         }
     }
     assert!(flat > 0, "no standing lead on the flat with the speed held");
@@ -329,6 +334,48 @@ fn a_weak_brake_s_least_jerk_is_within_its_own_deceleration() {
         ramp(brake)
     );
     assert!(least > 1.2 * ramp(limit), "{least} against {}", ramp(limit));
+}
+
+/// Behind a lead braking hard, seen close, the paper's pattern cannot stop
+/// within the limits and the first plan is the least-jerk stop within them
+/// instead: the sweep's `first_plan_jerk_mps3` is that plan's own ramp
+/// jerk, as planned at the first braking cycle (not a later re-plan's),
+/// and more than the paper's formula for its peak and speed.
+#[test]
+fn the_first_plan_s_own_jerk_is_that_of_the_plan_first_followed() {
+    struct First(Option<controller::plan::Shape>);
+    impl vplant::Observer for First {
+        fn on_step(&mut self, _: &vplant::Truth) {}
+        fn on_cycle(&mut self, r: &vplant::CycleRecord<'_>) {
+            if self.0.is_none() && r.out.outputs.state == controller::CtrlState::Braking {
+                self.0 = r.pattern;
+            }
+        }
+    }
+    let p = point(-0.1047, 277.76, 0.9389, 0.5773, 35.28, 0.2807, Some(3.7501));
+    let base = vplant::Scenario::builtin("step2").unwrap();
+    let w = experiment::shipped_weights().unwrap();
+    let res = experiment::sweep(&base, &[p], &[ControlLaw::Fel], w, || {});
+    let m = &res.iter().find(|x| x.hold).unwrap().metrics;
+    let sc = experiment::with_law(
+        &experiment::sweep_scenario(&base, &p),
+        ControlLaw::Fel,
+        true,
+    );
+    let mut sim =
+        vplant::Lockstep::new(&sc, controller::Controller::with_network(sc.controller, w));
+    let mut first = First(None);
+    sim.run(&mut first);
+    let Some(controller::plan::Shape::Bounded(t)) = first.0 else {
+        panic!("{:?}", first.0)
+    };
+    assert_eq!(m.first_plan_jerk_mps3, t.jerk_mps3(), "{m:?}");
+    let formula = 1.5 * t.peak_decel_mps2() * t.peak_decel_mps2() / t.v0_mps();
+    assert!(
+        (m.pattern_jerk_mps3 - formula).abs() < 0.01 * formula,
+        "{m:?}"
+    );
+    assert!(m.first_plan_jerk_mps3 > m.pattern_jerk_mps3 + 0.2, "{m:?}");
 }
 
 /// Behind a standing lead the stop adds little jerk to the pattern's own

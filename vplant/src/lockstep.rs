@@ -8,6 +8,7 @@
 //! seed, same result, bit for bit.
 
 use can_defs::{CtrlState, Frame};
+use controller::plan::Shape;
 use controller::{ControlNode, Controller, CycleOutput, RxCounters};
 use serde::Serialize;
 
@@ -32,6 +33,8 @@ pub struct CycleRecord<'a> {
     pub out: &'a CycleOutput,
     /// The vehicle's ground truth at the cycle.
     pub truth: &'a Truth,
+    /// The stop the controller follows after the cycle, if any.
+    pub pattern: Option<Shape>,
 }
 
 /// Watches a run: every control cycle and every plant step.
@@ -243,6 +246,7 @@ impl Lockstep {
                 rx: &self.rx,
                 out: &out,
                 truth: &truth,
+                pattern: self.node.controller().pattern().copied(),
             });
             end = self.track_cycle(&out, &truth);
             self.cycles += 1;

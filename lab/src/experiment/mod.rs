@@ -613,6 +613,12 @@ pub struct SweepMetrics {
     /// Peak jerk of the minimum-jerk pattern as first planned,
     /// `1.5 A_max^2 / V_in`, m/s^3.
     pub pattern_jerk_mps3: f64,
+    /// Peak jerk of the first plan itself, what following it exactly
+    /// costs, m/s^3: `pattern_jerk_mps3` where it is the paper's pattern;
+    /// where the paper's pattern cannot stop within the limits (a lead
+    /// braking, seen close), the ramp's jerk of the least-jerk stop within
+    /// them, or the peak of the minimum-jerk stop from the car's state.
+    pub first_plan_jerk_mps3: f64,
     /// Behind a braking lead, what the stop itself needs: the peak 1 s
     /// jerk (as `jerk_1s_peak_mps3`) of the minimum-jerk stop from the
     /// reaction the feasibility check allows (`LEAD_REACTION_S` after the
@@ -932,6 +938,7 @@ impl SweepObserver {
                 min_gap_m: f64::INFINITY,
                 jerk_1s_peak_mps3: 0.0,
                 pattern_jerk_mps3: f64::NAN,
+                first_plan_jerk_mps3: f64::NAN,
                 needed_jerk_mps3: None,
                 least_jerk_mps3: None,
                 plan_jerk_1s_mps3: 0.0,
@@ -953,6 +960,9 @@ impl Observer for SweepObserver {
             self.braking = true;
             if o.v_des_mps > 0.0 {
                 self.m.pattern_jerk_mps3 = 1.5 * o.a_max_mps2 * o.a_max_mps2 / o.v_des_mps;
+            }
+            if let Some(p) = r.pattern {
+                self.m.first_plan_jerk_mps3 = p.peak_jerk_mps3();
             }
         }
         self.m.floor_cycles += u32::from(o.flags.floor_active);

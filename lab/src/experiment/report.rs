@@ -993,6 +993,41 @@ fn md_jerk_parts(md: &mut String, stats: &[SweepStats]) {
     let _ = writeln!(md);
 }
 
+/// Each law's jerk against its first plan's own, where that plan is not the
+/// paper's pattern.
+fn md_first_plan(md: &mut String, stats: &[SweepStats]) {
+    let Some(first) = stats.iter().find(|s| s.hold) else {
+        return;
+    };
+    let t = |q: (f64, f64, f64)| format!("{:.2} / {:.2} / {:.2}", q.0, q.1, q.2);
+    let _ = writeln!(
+        md,
+        "## Against the first plan's own jerk (hold on)\n\n\
+         The target's reference is the pattern's own jerk as first planned, `1.5 A_max^2 / V_in` (`pattern_jerk_mps3`): \
+         the peak jerk of the paper's pattern, what following it exactly costs. Where the paper's pattern cannot stop within \
+         the limits (mostly behind a lead braking, seen close), the first plan is the least-jerk stop within them instead \
+         (`controller::trapezoid`), or the minimum-jerk stop from the car's state, and following *it* exactly costs its own \
+         peak jerk (`first_plan_jerk_mps3`), which is more: in {} of the {} feasible runs, by {} m/s³ (p50 / p95 / max). \
+         Against the first plan's own peak jerk, for the same runs (the targets table above keeps the issue's formula):\n\n\
+         | law | jerk beyond the first plan's own, p50 / p95 / max | runs over {JERK_BEYOND_P95_MPS3} (the p95 lets {}) | runs over {JERK_BEYOND_MAX_MPS3} |\n\
+         |---|---|---|---|",
+        first.first_plan_not_pattern,
+        first.feasible,
+        t(first.first_plan_beyond_pattern_mps3),
+        first.p95_target_allows
+    );
+    for s in stats.iter().filter(|s| s.hold) {
+        let (p95, max) = s.beyond_first_plan_over_targets;
+        let _ = writeln!(
+            md,
+            "| {} | {} | {p95} | {max} |",
+            s.law,
+            t(s.jerk_beyond_first_plan_mps3)
+        );
+    }
+    let _ = writeln!(md);
+}
+
 /// Whether the jerk target can be met behind braking leads at all: the
 /// least jerk any stop needs against the pattern's, by reaction, and each
 /// law against it.
@@ -1095,6 +1130,17 @@ pub struct SweepStats {
     /// The jerk beyond the pattern in its parts: the stop, the plan, the
     /// car.
     pub jerk_parts: JerkParts,
+    /// jerk_1s_peak - first_plan_jerk, p50, p95, max over the feasible
+    /// runs, m/s^3: against what following the first plan exactly costs.
+    pub jerk_beyond_first_plan_mps3: (f64, f64, f64),
+    /// Feasible runs more than the target's p95 and max figures beyond the
+    /// first plan's own jerk.
+    pub beyond_first_plan_over_targets: (usize, usize),
+    /// Feasible runs whose first plan is not the paper's pattern (its own
+    /// jerk more than 1 % from the formula's).
+    pub first_plan_not_pattern: usize,
+    /// Over those, first_plan_jerk - pattern_jerk, p50, p95, max, m/s^3.
+    pub first_plan_beyond_pattern_mps3: (f64, f64, f64),
     /// decel_2s_peak p50, p95, max over the feasible runs, m/s^2.
     pub decel_2s_peak_mps2: (f64, f64, f64),
     /// Peak jerk of 10 ms averages (the command's steps show here, not in
@@ -1117,6 +1163,12 @@ pub fn sweep_stats(results: &[SweepResult], laws: &[ControlLaw]) -> Vec<SweepSta
             let q = |f: &dyn Fn(&SweepResult) -> f64| quantiles(fe.iter().map(|r| f(r)).collect());
             let beyond =
                 |r: &SweepResult| r.metrics.jerk_1s_peak_mps3 - r.metrics.pattern_jerk_mps3;
+            let beyond_first =
+                |r: &SweepResult| r.metrics.jerk_1s_peak_mps3 - r.metrics.first_plan_jerk_mps3;
+            let not_pattern = |r: &SweepResult| {
+                let m = &r.metrics;
+                (m.first_plan_jerk_mps3 - m.pattern_jerk_mps3).abs() > 0.01 * m.pattern_jerk_mps3
+            };
             out.push(SweepStats {
                 law: l.name().into(),
                 hold,
@@ -1180,6 +1232,22 @@ pub fn sweep_stats(results: &[SweepResult], laws: &[ControlLaw]) -> Vec<SweepSta
                     })
                 }),
                 jerk_parts: JerkParts::of(&fe),
+                jerk_beyond_first_plan_mps3: q(&beyond_first),
+                beyond_first_plan_over_targets: (
+                    fe.iter()
+                        .filter(|r| beyond_first(r) > JERK_BEYOND_P95_MPS3)
+                        .count(),
+                    fe.iter()
+                        .filter(|r| beyond_first(r) > JERK_BEYOND_MAX_MPS3)
+                        .count(),
+                ),
+                first_plan_not_pattern: fe.iter().filter(|r| not_pattern(r)).count(),
+                first_plan_beyond_pattern_mps3: quantiles(
+                    fe.iter()
+                        .filter(|r| not_pattern(r))
+                        .map(|r| r.metrics.first_plan_jerk_mps3 - r.metrics.pattern_jerk_mps3)
+                        .collect(),
+                ),
                 decel_2s_peak_mps2: q(&|r| r.metrics.decel_2s_peak_mps2),
                 peak_jerk_10ms_mps3: q(&|r| r.metrics.peak_jerk_mps3),
                 not_stopped_feasible: fe.iter().filter(|r| !r.metrics.stopped).count(),
@@ -1398,6 +1466,7 @@ pub fn write_sweep(
     md_jerk_by_lead(&mut md, &stats);
     md_least_jerk(&mut md, &stats);
     md_jerk_parts(&mut md, &stats);
+    md_first_plan(&mut md, &stats);
     for (name, cap) in [
         ("fig_sweep_stop_error", "Distribution of |stop error|"),
         (
