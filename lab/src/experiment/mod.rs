@@ -615,9 +615,10 @@ pub struct SweepMetrics {
     pub pattern_jerk_mps3: f64,
     /// Peak jerk of the first plan itself, what following it exactly
     /// costs, m/s^3: `pattern_jerk_mps3` where it is the paper's pattern;
-    /// where the paper's pattern cannot stop within the limits (a lead
-    /// braking, seen close), the ramp's jerk of the least-jerk stop within
-    /// them, or the peak of the minimum-jerk stop from the car's state.
+    /// where the paper's pattern cannot stop within the limits (mostly
+    /// behind a lead braking, seen close), the ramp's jerk of the least-jerk
+    /// stop within them, or the peak of the minimum-jerk stop from the
+    /// car's state.
     pub first_plan_jerk_mps3: f64,
     /// Behind a braking lead, what the stop itself needs: the peak 1 s
     /// jerk (as `jerk_1s_peak_mps3`) of the minimum-jerk stop from the
@@ -633,10 +634,10 @@ pub struct SweepMetrics {
     /// needs, begun at each of [`LEAST_JERK_REACTIONS_S`] after the lead
     /// begins to brake: the stop of least peak jerk within the emergency
     /// limit, the tyres' and the brake's ([`least_jerk_mps3`]), with where
-    /// the lead comes to rest known
-    /// exactly then; m/s^3. A bound on every controller that reacts no
-    /// sooner, where `needed_jerk_mps3` is the paper's shape of stop (whose
-    /// jerk is greatest at its start). None behind a standing lead.
+    /// the lead comes to rest known exactly then; m/s^3. A bound on every
+    /// controller that reacts no sooner, where `needed_jerk_mps3` is the
+    /// paper's shape of stop (whose jerk is greatest at its start). None
+    /// behind a standing lead.
     pub least_jerk_mps3: Option<[f64; 3]>,
     /// Peak rate of change over 1 s of the deceleration the controller
     /// asked for (`G_d` as it followed its plans: re-plans, re-anchoring
