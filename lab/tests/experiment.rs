@@ -310,7 +310,8 @@ fn the_least_jerk_behind_a_braking_lead_bounds_the_minimum_jerk_stop() {
 fn a_weak_brake_s_least_jerk_is_within_its_own_deceleration() {
     let base = vplant::Scenario::builtin("step2").unwrap();
     let mut p = experiment::sweep_points(1, 3)[0];
-    (p.lead_decel_mps2, p.grade_pct, p.torque_held) = (Some(4.0), 0.0, true);
+    let decel = 4.0;
+    (p.lead_decel_mps2, p.grade_pct, p.torque_held) = (Some(decel), 0.0, true);
     (p.pad_mu_scale, p.added_mass_kg, p.v0_kph, p.tyre_mu) = (0.7, 400.0, 40.0, 1.0);
     let sc = experiment::sweep_scenario(&base, &p);
     let car = vplant::vehicle::Vehicle::new(sc.vehicle, sc.road, sc.drive);
@@ -321,7 +322,7 @@ fn a_weak_brake_s_least_jerk_is_within_its_own_deceleration() {
     assert!(brake < 0.7 * limit, "{brake} against {limit}");
     let v0 = sc.vehicle.v0_kph / 3.6;
     let t_react = sc.lead.brake_at_s + experiment::LEAD_REACTION_S;
-    let lead_rest = sc.lead.distance_m + v0 * sc.lead.brake_at_s + v0 * v0 / 8.0;
+    let lead_rest = sc.lead.distance_m + v0 * sc.lead.brake_at_s + v0 * v0 / (2.0 * decel);
     let l = lead_rest - sc.controller.stop_gap_m - v0 * t_react;
     let ramp = |a: f64| {
         let t = controller::trapezoid::Trapezoid::new(v0, 0.0, l, a).unwrap();

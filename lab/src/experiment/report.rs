@@ -1008,7 +1008,7 @@ fn md_first_plan(md: &mut String, stats: &[SweepStats]) {
          the limits (mostly behind a lead braking, seen close), the first plan is the least-jerk stop within them instead \
          (`controller::trapezoid`), or the minimum-jerk stop from the car's state, and following *it* exactly costs its own \
          peak jerk (`first_plan_jerk_mps3`), which here is more: in {} of the {} feasible runs, by {} m/s³ (p50 / p95 / max). \
-         Against the first plan's own peak jerk, for the same runs (the targets table above keeps the issue's formula):\n\n\
+         Against the first plan's own peak jerk, over every feasible run (the targets table above keeps the issue's formula):\n\n\
          | law | jerk beyond the first plan's own, p50 / p95 / max | runs over {JERK_BEYOND_P95_MPS3} (the p95 lets {}) | runs over {JERK_BEYOND_MAX_MPS3} |\n\
          |---|---|---|---|",
         first.first_plan_not_pattern,
