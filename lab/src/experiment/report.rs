@@ -809,6 +809,11 @@ fn md_differences(md: &mut String) {
     );
 }
 
+/// A p50 / p95 / max triple as the report's tables write it.
+fn p50_p95_max(q: (f64, f64, f64)) -> String {
+    format!("{:.2} / {:.2} / {:.2}", q.0, q.1, q.2)
+}
+
 /// The jerk beyond the pattern's, behind standing and braking leads apart,
 /// and behind braking leads against what the stop itself needs.
 fn md_jerk_by_lead(md: &mut String, stats: &[SweepStats]) {
@@ -825,16 +830,15 @@ fn md_jerk_by_lead(md: &mut String, stats: &[SweepStats]) {
          | law | standing: beyond the pattern | braking: beyond the pattern | braking: what the stop needs beyond the pattern | \
          braking: beyond the larger of the two |\n|---|---|---|---|---|"
     );
-    let t = |q: (f64, f64, f64)| format!("{:.2} / {:.2} / {:.2}", q.0, q.1, q.2);
     for s in stats.iter().filter(|s| s.hold) {
         let _ = writeln!(
             md,
             "| {} | {} | {} | {} | {} |",
             s.law,
-            t(s.jerk_beyond_pattern_standing_mps3),
-            t(s.jerk_beyond_pattern_braking_mps3),
-            t(s.needed_beyond_pattern_braking_mps3),
-            t(s.jerk_beyond_needed_braking_mps3)
+            p50_p95_max(s.jerk_beyond_pattern_standing_mps3),
+            p50_p95_max(s.jerk_beyond_pattern_braking_mps3),
+            p50_p95_max(s.needed_beyond_pattern_braking_mps3),
+            p50_p95_max(s.jerk_beyond_needed_braking_mps3)
         );
     }
     let _ = writeln!(md);
@@ -972,7 +976,6 @@ fn md_jerk_parts(md: &mut String, stats: &[SweepStats]) {
          {JERK_BEYOND_P95_MPS3} | their means: the stop, the plan, the car: all |\n\
          |---|---|---|---|---|---|"
     );
-    let t = |q: (f64, f64, f64)| format!("{:.2} / {:.2} / {:.2}", q.0, q.1, q.2);
     for s in stats.iter().filter(|s| s.hold) {
         let p = &s.jerk_parts;
         let m = p.over_p95_target_means_mps3;
@@ -980,9 +983,9 @@ fn md_jerk_parts(md: &mut String, stats: &[SweepStats]) {
             md,
             "| {} | {} | {} | {} | {} | {:.2}, {:.2}, {:.2}: {:.2} |",
             s.law,
-            t(p.stop_mps3),
-            t(p.plan_mps3),
-            t(p.car_mps3),
+            p50_p95_max(p.stop_mps3),
+            p50_p95_max(p.plan_mps3),
+            p50_p95_max(p.car_mps3),
             p.over_p95_target,
             m.0,
             m.1,
@@ -999,7 +1002,6 @@ fn md_first_plan(md: &mut String, stats: &[SweepStats]) {
     let Some(first) = stats.iter().find(|s| s.hold) else {
         return;
     };
-    let t = |q: (f64, f64, f64)| format!("{:.2} / {:.2} / {:.2}", q.0, q.1, q.2);
     let _ = writeln!(
         md,
         "## Against the first plan's own jerk (hold on)\n\n\
@@ -1013,7 +1015,7 @@ fn md_first_plan(md: &mut String, stats: &[SweepStats]) {
          |---|---|---|---|",
         first.first_plan_not_pattern,
         first.feasible,
-        t(first.first_plan_beyond_pattern_mps3),
+        p50_p95_max(first.first_plan_beyond_pattern_mps3),
         first.p95_target_allows
     );
     for s in stats.iter().filter(|s| s.hold) {
@@ -1022,7 +1024,7 @@ fn md_first_plan(md: &mut String, stats: &[SweepStats]) {
             md,
             "| {} | {} | {p95} | {max} |",
             s.law,
-            t(s.jerk_beyond_first_plan_mps3)
+            p50_p95_max(s.jerk_beyond_first_plan_mps3)
         );
     }
     let _ = writeln!(md);
@@ -1056,16 +1058,15 @@ fn md_least_jerk(md: &mut String, stats: &[SweepStats]) {
          |---|---|---|---|---|",
         first.p95_target_allows, first.feasible
     );
-    let t = |q: (f64, f64, f64)| format!("{:.2} / {:.2} / {:.2}", q.0, q.1, q.2);
     for b in &first.least_jerk_braking {
         let _ = writeln!(
             md,
             "| {:.1} s | {} | {} | {} | {} |",
             b.reaction_s,
-            t(b.beyond_pattern_mps3),
+            p50_p95_max(b.beyond_pattern_mps3),
             b.over_p95_target,
             b.over_max_target,
-            t(b.all_runs_beyond_pattern_mps3)
+            p50_p95_max(b.all_runs_beyond_pattern_mps3)
         );
     }
     let _ = writeln!(
@@ -1078,7 +1079,7 @@ fn md_least_jerk(md: &mut String, stats: &[SweepStats]) {
             md,
             "| {} | {} |",
             s.law,
-            t(s.jerk_beyond_least_braking_mps3)
+            p50_p95_max(s.jerk_beyond_least_braking_mps3)
         );
     }
     let _ = writeln!(md);
