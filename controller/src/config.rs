@@ -182,6 +182,11 @@ pub struct ControllerConfig {
     /// The pattern is re-planned during `T0` when the stop point has moved
     /// by more than this from where it was planned, m.
     pub replan_tol_m: f64,
+    /// Once braking behind a lead still moving, the stop is re-planned when
+    /// its stop point has moved by more than this from where the plan put
+    /// it, m: the radar's own distance noise (see [`crate::plan`] for why
+    /// no larger).
+    pub replan_braking_tol_m: f64,
     /// A lead slowing harder than this is braking to a stop, m/s^2: its
     /// stop point is planned for before it has stopped.
     pub lead_decel_min_mps2: f64,
@@ -245,6 +250,7 @@ impl Default for ControllerConfig {
             radar_jump_m: 1.0,
             radar_confirm_s: 0.2,
             replan_tol_m: 0.3,
+            replan_braking_tol_m: 0.02,
             lead_decel_min_mps2: 0.5,
             lead_confirm_s: 0.0,
             pos_term_max_mps: 0.5,
@@ -380,6 +386,12 @@ impl ControllerConfig {
         c.within("radar_jump_m", self.radar_jump_m, 0.1, 10.0);
         c.within("radar_confirm_s", self.radar_confirm_s, 0.0, 1.0);
         c.within("replan_tol_m", self.replan_tol_m, 0.05, 10.0);
+        c.within(
+            "replan_braking_tol_m",
+            self.replan_braking_tol_m,
+            0.01,
+            10.0,
+        );
         c.within("lead_decel_min_mps2", self.lead_decel_min_mps2, 0.1, 5.0);
         c.within("lead_confirm_s", self.lead_confirm_s, 0.0, 2.0);
         c.within("pos_term_max_mps", self.pos_term_max_mps, 0.0, 5.0);

@@ -705,9 +705,12 @@ impl Controller {
         // state: the minimum-jerk stop from the speed and deceleration the
         // pattern asks for now ([`crate::segment`]), continuous with it, so
         // that the moved point is not pulled towards by the position term
-        // and the floor. (From the car's measured deceleration instead,
-        // each re-plan would start from the brake's lag and put the peak
-        // off again: the stop procrastinates until the floor takes it.) A
+        // and the floor; as soon as it has moved by more than the radar's
+        // noise (`replan_braking_tol_m`), since a move left to re-anchoring
+        // is a step in `V_d` (see [`crate::plan`]). (From the car's
+        // measured deceleration instead, each re-plan would start from the
+        // brake's lag and put the peak off again: the stop procrastinates
+        // until the floor takes it.) A
         // plan that could not stop short of the point, which the floor
         // carries, is re-planned from the car's own state as soon as a
         // stop from there is within the limits (the brake model has found
@@ -734,7 +737,7 @@ impl Controller {
                 Plan::from_state(&self.cfg, est.v_mps, decel, r, cap)
                     .map(|p| p.starting_at(self.s_trav_m))
                     .ok()
-            } else if estimated && moved.abs() > self.cfg.replan_tol_m {
+            } else if estimated && moved.abs() > self.cfg.replan_braking_tol_m {
                 plan.replanned_braking(&self.cfg, r, self.v_scale, cap, dt)
                     .map(|p| p.starting_at(self.s_trav_m))
                     .ok()

@@ -582,3 +582,52 @@ fn point(
         feasible: true,
     }
 }
+
+/// Behind gently braking leads the lead's stop point creeps closer by a few
+/// centimetres to a few decimetres a cycle while its estimate settles.
+/// Re-planned only past 0.3 m, the moves in between reached the command
+/// through the re-anchored clock (a step in `V_d` the feedback answers at
+/// once) and the position term, and the stop ended steeper than planned.
+/// Re-planned past the radar's noise (`replan_braking_tol_m`), they change
+/// only the plan's jerk from then on. The three sweep points where this
+/// mattered most (rounded here): 1.27, 0.72 and 0.73 m/s^3 of 1 s jerk,
+/// each below its own pattern's, against 1.85, 1.16 and 1.06 with the
+/// 0.3 m tolerance.
+#[test]
+fn a_lead_s_stop_point_creeping_closer_is_re_planned_not_chased() {
+    let pts = [
+        point(5.38, 20.7, 1.02, 0.75, 18.58, 0.254, Some(1.141)),
+        point(-5.85, 112.5, 1.01, 0.86, 26.75, 0.212, Some(1.073)),
+        point(-4.23, 205.0, 1.20, 0.65, 35.60, 0.257, Some(1.215)),
+    ]
+    .map(|p| experiment::SweepPoint {
+        torque_held: true,
+        ..p
+    });
+    let w = experiment::shipped_weights().unwrap();
+    let jerks = |tol_m: f64| {
+        let mut base = vplant::Scenario::builtin("step2").unwrap();
+        base.controller.replan_braking_tol_m = tol_m;
+        let res = experiment::sweep(&base, &pts, &[ControlLaw::Fel], w, || {});
+        res.iter()
+            .filter(|x| x.hold)
+            .map(|x| {
+                let m = &x.metrics;
+                assert!(m.stop_error_m.abs() < 0.1, "{:?}: {m:?}", x.point);
+                (m.jerk_1s_peak_mps3, m.pattern_jerk_mps3)
+            })
+            .collect::<Vec<_>>()
+    };
+    let tol = vplant::Scenario::builtin("step2")
+        .unwrap()
+        .controller
+        .replan_braking_tol_m;
+    let (replanned, chased) = (jerks(tol), jerks(0.3));
+    for ((j, pattern), (j_chased, _)) in replanned.iter().zip(&chased) {
+        assert!(
+            j - pattern < 0.3,
+            "{j:.2} against the pattern's {pattern:.2}"
+        );
+        assert!(*j < 0.8 * j_chased, "{j:.2} against {j_chased:.2} chased");
+    }
+}
