@@ -26,23 +26,22 @@
 //!   `G_d`: a new paper pattern would start at `G_d = 0`. Without it the
 //!   moved point is left to re-anchoring, the position term and the floor,
 //!   whose corrections are the jerk the pattern was meant to avoid.
-//!   Hence the tolerance `replan_braking_tol_m` is the radar's own
-//!   distance noise (2 cm, vplant's; a car's own radar's where it is
-//!   larger), not a margin: a move of `dr` left to
-//!   re-anchoring runs the clock ahead by about `dr / V_d` (never back),
-//!   a step of `G_d dr / V_d` in `V_d` that `K_p` turns into a step of
-//!   command that cycle, and what the clock cannot take goes to the
-//!   position term; re-planned, the same move only changes the plan's
-//!   jerk from then on, an integration smoother. Behind braking leads
-//!   the stop point moves every cycle while its estimate settles (in two
-//!   traced stops, by 3 and 30 cm a cycle at the median, and by metres at
-//!   times). On the sweep (behind braking leads, hold
-//!   on), tolerances of 0.3 / 0.2 / 0.1 / 0.05 / 0.02 m gave 1 s jerk p50
-//!   1.04 / 1.00 / 0.96 / 0.95 / 0.95 and p95 1.81 / 1.73 / 1.69 / 1.65 /
-//!   1.66 m/s^3, beyond the least jerk at 0.2 s p95 1.01 / 0.91 / 0.79 /
-//!   0.79 / 0.79 and max 1.90 / 1.90 / 1.90 / 1.64 / 1.55; the gentlest
-//!   leads gained most (2.12 -> 1.28 m/s^3 behind one at 1.1 m/s^2). At 0
-//!   the 10 ms peak jerk rose (p95 4.9 -> 5.7 m/s^3).
+//!   Hence the tolerance `replan_braking_tol_m` is the radar's own distance
+//!   noise (2 cm, vplant's; a car's own radar's where it is larger), not a
+//!   margin: a move of `dr` left to re-anchoring runs the clock ahead by
+//!   about `dr / V_d` (never back), a step of `G_d dr / V_d` in `V_d` that
+//!   `K_p` turns into a step of command that cycle, and what the clock
+//!   cannot take goes to the position term; re-planned, the same move only
+//!   changes the plan's jerk from then on, an integration smoother. Behind
+//!   braking leads the stop point moves every cycle while its estimate
+//!   settles (in two traced stops, by 3 and 30 cm a cycle at the median,
+//!   and by metres at times). On the sweep (behind braking leads, hold on),
+//!   tolerances of 0.3 / 0.2 / 0.1 / 0.05 / 0.02 m gave 1 s jerk p50 1.04 /
+//!   1.00 / 0.96 / 0.95 / 0.95 and p95 1.81 / 1.73 / 1.69 / 1.65 / 1.66
+//!   m/s^3, beyond the least jerk at 0.2 s p95 1.01 / 0.91 / 0.79 / 0.79 /
+//!   0.79 and max 1.90 / 1.90 / 1.90 / 1.64 / 1.55; the gentlest leads
+//!   gained most (2.12 -> 1.28 m/s^3 behind one at 1.1 m/s^2). At 0 the
+//!   10 ms peak jerk rose (p95 4.9 -> 5.7 m/s^3).
 //!   Behind a standing lead the stop point moves only by odometry's errors
 //!   and is not re-planned for.
 //! - Where the minimum-jerk stop needs a deceleration beyond the limit (a

@@ -710,16 +710,15 @@ impl Controller {
         // is a step in `V_d` (see [`crate::plan`]). (From the car's
         // measured deceleration instead, each re-plan would start from the
         // brake's lag and put the peak off again: the stop procrastinates
-        // until the floor takes it.) A
-        // plan that could not stop short of the point, which the floor
-        // carries, is re-planned from the car's own state as soon as a
-        // stop from there is within the limits (the brake model has found
-        // the brake stronger than first assumed, or the floor has slowed
-        // the car): its deceleration the brake model's for the measured
-        // pressure, smooth where the wheels' differences are not. A stop
-        // point measured on a standing lead moves only by odometry's
-        // errors, which re-anchoring absorbs: after a plan made once the
-        // lead stood, no more.
+        // until the floor takes it.) A plan that could not stop short of
+        // the point, which the floor carries, is re-planned from the car's
+        // own state as soon as a stop from there is within the limits (the
+        // brake model has found the brake stronger than first assumed, or
+        // the floor has slowed the car): its deceleration the brake model's
+        // for the measured pressure, smooth where the wheels' differences
+        // are not. A stop point measured on a standing lead moves only by
+        // odometry's errors, which re-anchoring absorbs: after a plan made
+        // once the lead stood, no more.
         if gap_mode
             && let Some(plan) = self.plan
             && !plan.coasting()
