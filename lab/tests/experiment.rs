@@ -583,8 +583,8 @@ fn point(
     }
 }
 
-/// Behind gently braking leads the lead's stop point creeps closer by a few
-/// centimetres to a few decimetres a cycle while its estimate settles.
+/// Behind gently braking leads the lead's stop point moves every cycle
+/// while its estimate settles, mostly by centimetres to decimetres.
 /// Re-planned only past 0.3 m, the moves in between reached the command
 /// through the re-anchored clock (a step in `V_d` the feedback answers at
 /// once) and the position term, and the stop ended steeper than planned.
@@ -605,8 +605,9 @@ fn a_lead_s_stop_point_creeping_closer_is_re_planned_not_chased() {
         ..p
     });
     let w = experiment::shipped_weights().unwrap();
+    let step2 = vplant::Scenario::builtin("step2").unwrap();
     let jerks = |tol_m: f64| {
-        let mut base = vplant::Scenario::builtin("step2").unwrap();
+        let mut base = step2.clone();
         base.controller.replan_braking_tol_m = tol_m;
         let res = experiment::sweep(&base, &pts, &[ControlLaw::Fel], w, || {});
         res.iter()
@@ -618,10 +619,7 @@ fn a_lead_s_stop_point_creeping_closer_is_re_planned_not_chased() {
             })
             .collect::<Vec<_>>()
     };
-    let tol = vplant::Scenario::builtin("step2")
-        .unwrap()
-        .controller
-        .replan_braking_tol_m;
+    let tol = step2.controller.replan_braking_tol_m;
     let (replanned, chased) = (jerks(tol), jerks(0.3));
     for ((j, pattern), (j_chased, _)) in replanned.iter().zip(&chased) {
         assert!(
