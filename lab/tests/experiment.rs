@@ -177,6 +177,39 @@ fn a_reduced_sweep_has_no_collision_and_no_roll_away() {
             "{x:?}"
         );
     }
+    // The jerk target with the least jerk as a floor under its reference:
+    // its max as computed here from the runs, never above the issue's
+    // figure, and a later reaction (a larger least jerk) leaves less.
+    for (k, x) in b.iter().enumerate() {
+        let max = res
+            .iter()
+            .filter(|r| r.hold && r.point.feasible)
+            .map(|r| {
+                let m = &r.metrics;
+                let least = match (r.point.lead_decel_mps2, m.least_jerk_mps3) {
+                    (Some(_), Some(l)) => l[k],
+                    _ => 0.0,
+                };
+                m.jerk_1s_peak_mps3 - least.max(m.pattern_jerk_mps3)
+            })
+            .fold(f64::NEG_INFINITY, f64::max);
+        assert!((x.jerk_beyond_mps3.2 - max).abs() < 1e-12, "{x:?}: {max}");
+        assert!(
+            x.jerk_beyond_mps3.2 <= on.jerk_beyond_pattern_mps3.2,
+            "{x:?}"
+        );
+        assert!(
+            x.jerk_beyond_over_targets.1 <= x.jerk_beyond_over_targets.0,
+            "{x:?}"
+        );
+    }
+    for w in b.windows(2) {
+        assert!(w[1].jerk_beyond_mps3.1 <= w[0].jerk_beyond_mps3.1, "{b:?}");
+        assert!(
+            w[1].jerk_beyond_over_targets.0 <= w[0].jerk_beyond_over_targets.0,
+            "{b:?}"
+        );
+    }
     assert!(
         on.p95_target_allows < on.feasible / 10,
         "{}",

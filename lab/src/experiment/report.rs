@@ -869,6 +869,14 @@ pub struct LeastJerkBound {
     /// the braking leads alone leave for the target's figures, p50, p95,
     /// max, m/s^3.
     pub all_runs_beyond_pattern_mps3: (f64, f64, f64),
+    /// This law's jerk beyond the larger of the pattern's own and, behind a
+    /// braking lead, this least jerk, over every feasible run: the target's
+    /// figure with the stop's least jerk as a floor under its reference
+    /// (no stop to the target needs less), p50, p95, max, m/s^3. Where no
+    /// least-jerk stop reaches the target, the pattern's alone.
+    pub jerk_beyond_mps3: (f64, f64, f64),
+    /// Feasible runs more than the target's p95 and max figures beyond it.
+    pub jerk_beyond_over_targets: (usize, usize),
 }
 
 /// The least jerk at reaction `k` of [`super::LEAST_JERK_REACTIONS_S`]
@@ -1082,7 +1090,66 @@ fn md_least_jerk(md: &mut String, stats: &[SweepStats]) {
             p50_p95_max(s.jerk_beyond_least_braking_mps3)
         );
     }
+    let _ = write!(
+        md,
+        "\nEach law over every feasible run, beyond the larger of the pattern's jerk and, behind a braking lead, the least \
+         jerk at each reaction: the target's figure with the stop's least jerk as a floor under its reference, since no stop \
+         to the target needs less (where no least-jerk stop reaches it, the pattern's alone), m/s³, p50 / p95 / max (runs \
+         over {JERK_BEYOND_P95_MPS3}, the p95 letting {}; runs over {JERK_BEYOND_MAX_MPS3}):\n\n| law |",
+        first.p95_target_allows
+    );
+    for b in &first.least_jerk_braking {
+        let _ = write!(md, " reacting at {:.1} s |", b.reaction_s);
+    }
+    let _ = writeln!(
+        md,
+        "\n|---|{}",
+        "---|".repeat(first.least_jerk_braking.len())
+    );
+    for s in stats.iter().filter(|s| s.hold) {
+        let _ = write!(md, "| {} |", s.law);
+        for b in &s.least_jerk_braking {
+            let (p95, max) = b.jerk_beyond_over_targets;
+            let _ = write!(md, " {} ({p95}; {max}) |", p50_p95_max(b.jerk_beyond_mps3));
+        }
+        let _ = writeln!(md);
+    }
     let _ = writeln!(md);
+}
+
+/// The paragraph under the targets table: the jerk target with the stop's
+/// least jerk as a floor under its reference, at the lead's onset and at
+/// felbrake's first plan, for `s` (FEL, hold on).
+fn md_floored_target(md: &mut String, s: &SweepStats) {
+    let figure = |b: &LeastJerkBound| {
+        let ok = b.jerk_beyond_mps3.1 <= JERK_BEYOND_P95_MPS3
+            && b.jerk_beyond_mps3.2 <= JERK_BEYOND_MAX_MPS3;
+        format!(
+            "{:.2} / {:.2} m/s³ ({} runs over {JERK_BEYOND_P95_MPS3}), {}",
+            b.jerk_beyond_mps3.1,
+            b.jerk_beyond_mps3.2,
+            b.jerk_beyond_over_targets.0,
+            if ok {
+                "within the target's figures"
+            } else {
+                "**not within** the target's figures"
+            }
+        )
+    };
+    let at = |t: f64| s.least_jerk_braking.iter().find(|b| b.reaction_s == t);
+    if let (Some(onset), Some(first)) = (at(0.0), at(FIGURE_REACTION_S)) {
+        let _ = writeln!(
+            md,
+            "The targets table keeps the issue's reference. With the stop's least jerk as a floor under it (behind a braking \
+             lead: no stop to the target needs less; the section on the least jerk), FEL's jerk beyond it, p95 / max, is:\n\n\
+             - the least jerk begun at the lead's onset, before which no controller can know of it: {};\n\
+             - begun {FIGURE_REACTION_S} s after it, when felbrake first plans behind a firm lead: {}.\n\n\
+             The p95 lets {} runs exceed {JERK_BEYOND_P95_MPS3} m/s³.\n",
+            figure(onset),
+            figure(first),
+            s.p95_target_allows
+        );
+    }
 }
 
 /// The sweep's figures for one law and one hold setting.
@@ -1212,6 +1279,17 @@ pub fn sweep_stats(results: &[SweepResult], laws: &[ControlLaw]) -> Vec<SweepSta
                             .map(|r| least_beyond_pattern_mps3(r, k))
                             .collect();
                         let count = |limit: f64| over.iter().filter(|&&x| x > limit).count();
+                        // NaN (no least-jerk stop) compares false: the
+                        // pattern's jerk alone is the reference there.
+                        let floored: Vec<f64> = fe
+                            .iter()
+                            .map(|r| {
+                                let least = least_beyond_pattern_mps3(r, k);
+                                beyond(r) - if least > 0.0 { least } else { 0.0 }
+                            })
+                            .collect();
+                        let floored_over =
+                            |limit: f64| floored.iter().filter(|&&x| x > limit).count();
                         LeastJerkBound {
                             reaction_s,
                             over_p95_target: count(JERK_BEYOND_P95_MPS3),
@@ -1220,6 +1298,11 @@ pub fn sweep_stats(results: &[SweepResult], laws: &[ControlLaw]) -> Vec<SweepSta
                             all_runs_beyond_pattern_mps3: quantiles(
                                 fe.iter().map(|r| least_beyond_pattern_mps3(r, k)).collect(),
                             ),
+                            jerk_beyond_over_targets: (
+                                floored_over(JERK_BEYOND_P95_MPS3),
+                                floored_over(JERK_BEYOND_MAX_MPS3),
+                            ),
+                            jerk_beyond_mps3: quantiles(floored),
                         }
                     })
                     .collect(),
@@ -1464,6 +1547,9 @@ pub fn write_sweep(
          against the pattern's own 1.5 A_max^2 / V_in as first planned; the 10 ms peak jerk is the largest rate of change of \
          those 10 ms averages themselves, where the steps of the command show; the 2 s deceleration is ISO 15622's average over 2 s.\n"
     );
+    if let Some(f) = fel {
+        md_floored_target(&mut md, f);
+    }
     md_jerk_by_lead(&mut md, &stats);
     md_least_jerk(&mut md, &stats);
     md_jerk_parts(&mut md, &stats);
