@@ -1278,30 +1278,27 @@ pub fn sweep_stats(results: &[SweepResult], laws: &[ControlLaw]) -> Vec<SweepSta
                             .filter(|r| r.point.lead_decel_mps2.is_some())
                             .map(|r| least_beyond_pattern_mps3(r, k))
                             .collect();
-                        let count = |limit: f64| over.iter().filter(|&&x| x > limit).count();
+                        let least: Vec<f64> =
+                            fe.iter().map(|r| least_beyond_pattern_mps3(r, k)).collect();
                         // NaN (no least-jerk stop) compares false: the
                         // pattern's jerk alone is the reference there.
                         let floored: Vec<f64> = fe
                             .iter()
-                            .map(|r| {
-                                let least = least_beyond_pattern_mps3(r, k);
-                                beyond(r) - if least > 0.0 { least } else { 0.0 }
-                            })
+                            .zip(&least)
+                            .map(|(r, &l)| beyond(r) - if l > 0.0 { l } else { 0.0 })
                             .collect();
-                        let floored_over =
-                            |limit: f64| floored.iter().filter(|&&x| x > limit).count();
+                        let runs_over =
+                            |xs: &[f64], limit: f64| xs.iter().filter(|&&x| x > limit).count();
                         LeastJerkBound {
                             reaction_s,
-                            over_p95_target: count(JERK_BEYOND_P95_MPS3),
-                            over_max_target: count(JERK_BEYOND_MAX_MPS3),
-                            beyond_pattern_mps3: quantiles(over),
-                            all_runs_beyond_pattern_mps3: quantiles(
-                                fe.iter().map(|r| least_beyond_pattern_mps3(r, k)).collect(),
-                            ),
+                            over_p95_target: runs_over(&over, JERK_BEYOND_P95_MPS3),
+                            over_max_target: runs_over(&over, JERK_BEYOND_MAX_MPS3),
                             jerk_beyond_over_targets: (
-                                floored_over(JERK_BEYOND_P95_MPS3),
-                                floored_over(JERK_BEYOND_MAX_MPS3),
+                                runs_over(&floored, JERK_BEYOND_P95_MPS3),
+                                runs_over(&floored, JERK_BEYOND_MAX_MPS3),
                             ),
+                            beyond_pattern_mps3: quantiles(over),
+                            all_runs_beyond_pattern_mps3: quantiles(least),
                             jerk_beyond_mps3: quantiles(floored),
                         }
                     })
