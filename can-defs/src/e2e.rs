@@ -15,6 +15,7 @@
 use core::marker::PhantomData;
 
 use crate::error::Error;
+use crate::integrity::CounterState;
 use crate::{DLC, Message};
 
 /// Largest valid counter value.
@@ -56,9 +57,7 @@ pub fn crc8_update(mut crc: u8, data: &[u8]) -> u8 {
 /// The E2E profile 1 checksum of a payload: over the data ID (low byte, then
 /// high byte) and every byte but the checksum byte 0.
 pub fn crc8_p01(data_id: u16, payload: &[u8; DLC]) -> u8 {
-    let [lo, hi] = data_id.to_le_bytes();
-    let crc = crc8_update(0x00, &[lo, hi]);
-    crc8_update(crc, &payload[1..])
+    crate::integrity::e2e_p01(data_id, payload)
 }
 
 /// Stamps counter and checksum on outgoing messages of one type.
@@ -152,6 +151,10 @@ pub enum RxKind {
     /// receiver accepted before (found by the receiver's user, see
     /// [`Receiver::reject_implausible`]).
     Implausible,
+    /// Valid on the wire, but the frame marks its own value unusable: a
+    /// fault or "not available" flag of the sender's (a wheel speed
+    /// sensor's fault bit).
+    Faulted,
 }
 
 impl RxError {
@@ -188,6 +191,8 @@ pub struct RxStats {
     pub out_of_range: u64,
     /// Frames valid on the wire whose values were implausible.
     pub implausible: u64,
+    /// Frames whose own fault flags marked their values unusable.
+    pub faulted: u64,
 }
 
 impl RxStats {
@@ -199,6 +204,39 @@ impl RxStats {
             + self.counter_jumped
             + self.out_of_range
             + self.implausible
+            + self.faulted
+    }
+
+    /// Adds another message's counts (an input carried by several).
+    pub fn add(&mut self, o: &RxStats) {
+        self.ok = self.ok.saturating_add(o.ok);
+        self.lost = self.lost.saturating_add(o.lost);
+        self.wrong_length = self.wrong_length.saturating_add(o.wrong_length);
+        self.bad_checksum = self.bad_checksum.saturating_add(o.bad_checksum);
+        self.counter_repeated = self.counter_repeated.saturating_add(o.counter_repeated);
+        self.counter_jumped = self.counter_jumped.saturating_add(o.counter_jumped);
+        self.out_of_range = self.out_of_range.saturating_add(o.out_of_range);
+        self.implausible = self.implausible.saturating_add(o.implausible);
+        self.faulted = self.faulted.saturating_add(o.faulted);
+    }
+
+    /// Counts one receive outcome: accepted with the frames lost before
+    /// it, or refused.
+    pub fn record(&mut self, outcome: Result<u8, &RxError>) {
+        match outcome {
+            Ok(lost) => {
+                self.count(RxKind::Ok);
+                self.lost = self.lost.saturating_add(u64::from(lost));
+            }
+            Err(e) => self.count(e.kind()),
+        }
+    }
+
+    /// Counts a frame that was accepted as refused after all, for `kind`
+    /// (its values were found implausible or unusable afterwards).
+    pub fn reject_accepted(&mut self, kind: RxKind) {
+        self.ok = self.ok.saturating_sub(1);
+        self.count(kind);
     }
 
     fn count(&mut self, kind: RxKind) {
@@ -210,6 +248,7 @@ impl RxStats {
             RxKind::CounterJumped => &mut self.counter_jumped,
             RxKind::OutOfRange => &mut self.out_of_range,
             RxKind::Implausible => &mut self.implausible,
+            RxKind::Faulted => &mut self.faulted,
         };
         *slot = slot.saturating_add(1);
     }
@@ -227,8 +266,7 @@ pub struct Accepted<M> {
 /// Checks incoming frames of one message type, keeping the counter state.
 #[derive(Debug, Clone)]
 pub struct Receiver<M> {
-    last: Option<u8>,
-    max_delta: u8,
+    counter: CounterState,
     stats: RxStats,
     _msg: PhantomData<M>,
 }
@@ -239,8 +277,7 @@ impl<M: Message> Receiver<M> {
     /// carry any valid counter.
     pub fn new(max_delta: u8) -> Self {
         Self {
-            last: None,
-            max_delta: max_delta.clamp(1, COUNTER_MAX),
+            counter: CounterState::new(max_delta, u16::from(COUNTER_MODULUS)),
             stats: RxStats::default(),
             _msg: PhantomData,
         }
@@ -249,7 +286,7 @@ impl<M: Message> Receiver<M> {
     /// Forgets the last counter, so that the next valid frame is accepted
     /// whatever its counter: used after a timeout or a bus restart.
     pub fn resync(&mut self) {
-        self.last = None;
+        self.counter.resync();
     }
 
     /// Outcome counts so far.
@@ -262,53 +299,17 @@ impl<M: Message> Receiver<M> {
     /// payloads pass CRC-8), its values were not. The counter state stays
     /// where the frame put it.
     pub fn reject_implausible(&mut self) {
-        self.stats.ok = self.stats.ok.saturating_sub(1);
-        self.stats.count(RxKind::Implausible);
+        self.stats.reject_accepted(RxKind::Implausible);
     }
 
     /// Checks one payload: length, checksum, ranges, then the counter.
     pub fn receive(&mut self, data: &[u8]) -> Result<Accepted<M>, RxError> {
-        let result = self.check(data);
-        match &result {
-            Ok(acc) => {
-                self.stats.count(RxKind::Ok);
-                self.stats.lost = self.stats.lost.saturating_add(u64::from(acc.lost));
-            }
-            Err(e) => self.stats.count(e.kind()),
-        }
+        let result = M::decode(data).map_err(RxError::from).and_then(|message| {
+            let lost = self.counter.check(u16::from(message.counter()))?;
+            Ok(Accepted { message, lost })
+        });
+        self.stats.record(result.as_ref().map(|a| a.lost));
         result
-    }
-
-    fn check(&mut self, data: &[u8]) -> Result<Accepted<M>, RxError> {
-        let message = M::decode(data)?;
-        let counter = message.counter();
-        let Some(last) = self.last else {
-            if counter > COUNTER_MAX {
-                return Err(RxError::CounterJumped {
-                    last: counter,
-                    counter,
-                });
-            }
-            self.last = Some(counter);
-            return Ok(Accepted { message, lost: 0 });
-        };
-        if counter > COUNTER_MAX {
-            return Err(RxError::CounterJumped { last, counter });
-        }
-        let delta = (counter + COUNTER_MODULUS - last) % COUNTER_MODULUS;
-        if delta == 0 {
-            return Err(RxError::CounterRepeated { counter });
-        }
-        // Resynchronise on a jump, as profile 1's check does, so that one
-        // burst of lost frames costs one rejected frame, not all that follow.
-        self.last = Some(counter);
-        if delta > self.max_delta {
-            return Err(RxError::CounterJumped { last, counter });
-        }
-        Ok(Accepted {
-            message,
-            lost: delta - 1,
-        })
     }
 }
 

@@ -2,12 +2,16 @@
 
 use crate::{DLC, Message};
 
-/// One classic CAN frame: 11-bit ID, up to 8 data bytes, and the time it was
-/// sent or received (ns on the clock of whoever recorded it).
+/// One classic CAN frame: its ID, up to 8 data bytes, the bus it crossed
+/// and the time it was sent or received (ns on the clock of whoever
+/// recorded it).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default)]
 pub struct Frame {
-    /// CAN identifier.
+    /// CAN identifier (standard up to 0x7FF, extended above).
     pub id: u32,
+    /// The bus, by its index in the vehicle profile (0 for felbrake's own
+    /// single-bus message set).
+    pub bus: u8,
     /// Number of valid bytes in `data`, 0..=8.
     pub len: u8,
     /// Payload; bytes past `len` are zero.
@@ -24,16 +28,23 @@ impl Frame {
         data[..len].copy_from_slice(&payload[..len]);
         Self {
             id,
+            bus: 0,
             len: len as u8,
             data,
             t_ns,
         }
     }
 
+    /// The same frame on bus `bus`.
+    pub fn on_bus(self, bus: u8) -> Self {
+        Self { bus, ..self }
+    }
+
     /// The frame carrying a message.
     pub fn of<M: Message>(msg: &M, t_ns: u64) -> Self {
         Self {
             id: M::ID,
+            bus: 0,
             len: DLC as u8,
             data: *msg.as_bytes(),
             t_ns,

@@ -39,12 +39,15 @@
 #![deny(missing_docs)]
 #![forbid(unsafe_code)]
 
-mod bits;
 pub mod bus;
+pub mod dbc;
 pub mod e2e;
 mod error;
 mod frame;
+pub mod integrity;
+pub mod layout;
 mod messages;
+pub mod profile;
 mod signal;
 #[cfg(feature = "socketcan")]
 pub mod socket;

@@ -1,7 +1,7 @@
 //! One DBC signal: where it sits, how raw maps to physical, and its range.
 
-use crate::bits;
 use crate::error::{Error, Result};
+use crate::layout::Layout;
 
 /// A signal's layout and scaling, as its `SG_` line in the DBC states it.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -33,20 +33,19 @@ impl Signal {
         self.factor.abs() * 0.5
     }
 
+    /// Where its bits sit and how they scale.
+    pub const fn layout(&self) -> Layout {
+        Layout::intel(self.start, self.len, self.signed, self.factor, self.offset)
+    }
+
     /// The raw value stored in `bytes`, sign-extended when signed.
     pub fn raw(&self, bytes: &[u8; 8]) -> i64 {
-        let raw = bits::get(bytes, self.start, self.len);
-        if self.signed {
-            bits::sign_extend(raw, self.len)
-        } else {
-            // len <= 16 for every felbrake signal, so this cannot wrap.
-            raw as i64
-        }
+        self.layout().raw(bytes)
     }
 
     /// The physical value stored in `bytes`.
     pub fn decode(&self, bytes: &[u8; 8]) -> f64 {
-        self.raw(bytes) as f64 * self.factor + self.offset
+        self.layout().decode(bytes)
     }
 
     /// Checks that the stored value lies in the DBC range.
@@ -55,7 +54,7 @@ impl Signal {
         if v < self.min - self.half_lsb() || v > self.max + self.half_lsb() {
             return Err(Error::OutOfRange {
                 signal: self.name,
-                raw: bits::get(bytes, self.start, self.len),
+                raw: self.layout().raw_bits(bytes),
             });
         }
         Ok(())
@@ -74,39 +73,30 @@ impl Signal {
                 max: self.max,
             });
         }
-        let scaled = ((value - self.offset) / self.factor).round();
         // The DBC ranges lie inside the raw ranges (checked by a test), so
-        // the clamp only absorbs rounding at the bounds.
-        let (lo, hi) = self.raw_bounds();
-        // Clamped to the field's raw bounds first, so the cast is exact.
-        #[allow(clippy::cast_possible_truncation)]
-        let raw = scaled.clamp(lo as f64, hi as f64) as i64;
-        bits::set(bytes, self.start, self.len, raw as u64);
+        // the layout's clamp only absorbs rounding at the bounds.
+        self.layout().encode(bytes, value);
         Ok(())
     }
 
     /// Stores a raw value without any check: for fault injection (an ECU
     /// sending "not available" or garbage) and tests, never for normal sending.
     pub fn encode_raw(&self, bytes: &mut [u8; 8], raw: u64) {
-        bits::set(bytes, self.start, self.len, raw);
+        self.layout().set_raw(bytes, raw);
     }
 
     /// Stores a flag (a one-bit signal).
     pub fn encode_bool(&self, bytes: &mut [u8; 8], value: bool) {
-        bits::set(bytes, self.start, self.len, u64::from(value));
+        self.layout().set_raw(bytes, u64::from(value));
     }
 
     /// Reads a flag (a one-bit signal): any non-zero raw value is true.
     pub fn decode_bool(&self, bytes: &[u8; 8]) -> bool {
-        bits::get(bytes, self.start, self.len) != 0
+        self.layout().decode_bool(bytes)
     }
 
     /// Smallest and largest raw values the bit field can hold.
     pub fn raw_bounds(&self) -> (i64, i64) {
-        if self.signed {
-            (-(1i64 << (self.len - 1)), (1i64 << (self.len - 1)) - 1)
-        } else {
-            (0, (1i64 << self.len) - 1)
-        }
+        self.layout().raw_bounds()
     }
 }

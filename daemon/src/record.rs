@@ -184,6 +184,7 @@ pub fn verdict_name(v: Verdict) -> &'static str {
         Verdict::Rejected(RxKind::CounterJumped) => "counter_jumped",
         Verdict::Rejected(RxKind::OutOfRange) => "out_of_range",
         Verdict::Rejected(RxKind::Implausible) => "implausible",
+        Verdict::Rejected(RxKind::Faulted) => "faulted",
     }
 }
 
