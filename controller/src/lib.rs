@@ -59,6 +59,7 @@ pub mod network;
 pub mod node;
 pub mod pattern;
 pub mod plan;
+pub mod radar;
 pub mod segment;
 pub mod stop;
 mod supervisor;

@@ -1,74 +1,98 @@
-//! The controller as a node on the CAN bus: frames in, frames out.
+//! The controller as a node on the car's CAN buses: frames in, frames out.
 //!
-//! Every received frame goes through [`ControlNode::on_frame`], which checks
-//! it (length, E2E checksum and counter, ranges; for WHEEL_SPEEDS also
-//! whether the values can be the car's, since about 1 in 256 random
-//! payloads pass CRC-8) and keeps the newest valid one per message. A
-//! LEAD_OBJECT is paired with the wheel speed current when it arrived, so
-//! that the lead's speed is judged at the radar's own time. Once per
-//! control period [`ControlNode::cycle`] turns the fresh ones into
-//! [`Inputs`] (a message with no valid frame within its
-//! timeout counts as absent), steps the [`Controller`] and encodes
-//! `BRAKE_CMD` and `BRAKE_CTRL_STATUS`. The daemon calls this with frames
-//! from a socket and the monotonic clock; the lockstep simulation and replay
-//! with simulated ones. No I/O, no clock, no allocation.
+//! What the frames mean comes from the vehicle profile
+//! ([`can_defs::profile::Vehicle`]; felbrake's own message set unless the
+//! configuration names another): every received frame is looked up by its
+//! bus and identifier ([`ControlNode::on_frame`]), checked (length, the
+//! message's checksum and counter, the ranges of its values, its own fault
+//! flags; for the wheel speeds also whether the values can be the car's,
+//! since about 1 in 256 random payloads pass CRC-8) and decoded, and the
+//! newest valid value of each input is kept. A lead object is paired with
+//! the wheel speed current when it arrived, so that the lead's speed is
+//! judged at the radar's own time; radar tracks go to [`crate::radar`],
+//! which chooses the lead among them each cycle. Once per control period
+//! [`ControlNode::cycle`] turns the fresh ones into [`Inputs`] (an input
+//! with no valid frame within its timeout counts as absent), steps the
+//! [`Controller`] and encodes the brake command and the status as the
+//! profile's actuator messages. The daemon calls this with frames from its
+//! sockets and the monotonic clock; the lockstep simulation and replay
+//! with simulated ones. No I/O, no clock, no allocation once built.
 
-use can_defs::e2e::{Receiver, RxKind, RxStats, Sender};
-use can_defs::{
-    BrakeCmd, BrakeCtrlStatus, BrakePressure, DriverInput, FaultCode, Frame, LeadObject, Message,
-    WheelSpeeds,
+use std::sync::Arc;
+
+use can_defs::Frame;
+use can_defs::e2e::{RxError, RxKind, RxStats};
+use can_defs::integrity::CounterState;
+use can_defs::profile::{
+    CmdSignals, InputKind, Protection, Role, StatusSignals, TxMessage, Vehicle, WheelSignals,
 };
 use serde::{Deserialize, Serialize};
 
+use crate::radar::{Choice, TrackReport, Tracks};
 use crate::supervisor::{Controller, DriverInputs, Inputs, LeadInput, Outputs};
 
 /// Receive timeouts and counter tolerance.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct NodeConfig {
-    /// `WHEEL_SPEEDS` counts as stale after this long without a valid frame, ms.
+    /// The wheel speeds count as stale after this long without a valid
+    /// frame, ms.
     pub timeout_wheel_speeds_ms: u32,
-    /// `BRAKE_PRESSURE` timeout, ms.
+    /// The brake pressure's timeout, ms.
     pub timeout_brake_pressure_ms: u32,
-    /// `LEAD_OBJECT` timeout, ms.
+    /// The lead's timeout (the lead object's, or the radar tracks'), ms.
     pub timeout_lead_object_ms: u32,
-    /// `DRIVER_INPUT` timeout, ms.
+    /// The driver's controls' timeout, ms.
     pub timeout_driver_input_ms: u32,
-    /// Largest accepted step of the E2E counter between valid frames.
+    /// Largest accepted step of a message's alive counter between valid
+    /// frames.
     pub max_delta_counter: u8,
 }
 
 impl Default for NodeConfig {
-    /// Three periods of each message, five for the radar.
+    /// Three periods of each of felbrake's own messages, five for the radar.
     fn default() -> Self {
         Self {
-            timeout_wheel_speeds_ms: 3 * WheelSpeeds::PERIOD_MS,
-            timeout_brake_pressure_ms: 3 * BrakePressure::PERIOD_MS,
-            timeout_lead_object_ms: 5 * LeadObject::PERIOD_MS,
-            timeout_driver_input_ms: 3 * DriverInput::PERIOD_MS,
+            timeout_wheel_speeds_ms: 30,
+            timeout_brake_pressure_ms: 30,
+            timeout_lead_object_ms: 250,
+            timeout_driver_input_ms: 300,
             max_delta_counter: 2,
         }
     }
 }
 
-/// Whether each input was fresh this cycle, and how old its newest valid frame was.
+impl NodeConfig {
+    /// The timeout of an input, ms.
+    pub fn timeout_ms(&self, kind: InputKind) -> u32 {
+        match kind {
+            InputKind::WheelSpeeds => self.timeout_wheel_speeds_ms,
+            InputKind::Lead => self.timeout_lead_object_ms,
+            InputKind::BrakePressure => self.timeout_brake_pressure_ms,
+            InputKind::Driver => self.timeout_driver_input_ms,
+        }
+    }
+}
+
+/// Whether each input was fresh this cycle, and how old its newest valid
+/// frame was.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
 pub struct Freshness {
-    /// `WHEEL_SPEEDS` fresh.
+    /// The wheel speeds fresh.
     pub wheel_speeds: bool,
-    /// `LEAD_OBJECT` fresh.
+    /// The lead fresh (its object, or any radar track).
     pub lead_object: bool,
-    /// `BRAKE_PRESSURE` fresh.
+    /// The brake pressure fresh.
     pub brake_pressure: bool,
-    /// `DRIVER_INPUT` fresh.
+    /// The driver's controls fresh (every message that carries them).
     pub driver_input: bool,
-    /// Age of the newest valid `WHEEL_SPEEDS`, ns (`u64::MAX`: never).
+    /// Age of the newest valid wheel speeds, ns (`u64::MAX`: never).
     pub wheel_speeds_age_ns: u64,
-    /// Age of the newest valid `LEAD_OBJECT`, ns.
+    /// Age of the newest valid lead report, ns.
     pub lead_object_age_ns: u64,
-    /// Age of the newest valid `BRAKE_PRESSURE`, ns.
+    /// Age of the newest valid brake pressure, ns.
     pub brake_pressure_age_ns: u64,
-    /// Age of the newest valid `DRIVER_INPUT`, ns.
+    /// Age of the oldest of the driver's controls, ns.
     pub driver_input_age_ns: u64,
 }
 
@@ -83,76 +107,95 @@ pub enum Verdict {
     Ignored,
 }
 
-/// Receive counters of the four input messages.
+/// Receive counters of the four inputs (each the sum over its messages).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
 pub struct RxCounters {
-    /// `WHEEL_SPEEDS`.
+    /// The wheel speeds.
     pub wheel_speeds: RxStats,
-    /// `LEAD_OBJECT`.
+    /// The lead (object or tracks).
     pub lead_object: RxStats,
-    /// `BRAKE_PRESSURE`.
+    /// The brake pressure.
     pub brake_pressure: RxStats,
-    /// `DRIVER_INPUT`.
+    /// The driver's controls.
     pub driver_input: RxStats,
-    /// Frames of other IDs.
+    /// Frames of other identifiers.
     pub ignored: u64,
 }
 
+/// The newest accepted value of one input, and when it came.
+#[derive(Debug, Clone, Copy)]
+struct Newest<T> {
+    value: Option<(T, u64)>,
+    timeout_ns: u64,
+}
+
+impl<T: Copy> Newest<T> {
+    fn new(timeout_ms: u32) -> Self {
+        Self {
+            value: None,
+            timeout_ns: u64::from(timeout_ms) * 1_000_000,
+        }
+    }
+
+    /// The value if it is within its timeout at `now_ns`.
+    fn fresh(&self, now_ns: u64) -> Option<T> {
+        self.value
+            .filter(|(_, t)| now_ns.saturating_sub(*t) <= self.timeout_ns)
+            .map(|(v, _)| v)
+    }
+
+    /// Its age at `now_ns`, ns (`u64::MAX`: never received).
+    fn age(&self, now_ns: u64) -> u64 {
+        self.value
+            .map_or(u64::MAX, |(_, t)| now_ns.saturating_sub(t))
+    }
+}
+
+/// One received message's state: its counter, its counts, and when its
+/// newest accepted frame came (a message that goes stale forgets its
+/// counter, so that the sender's first frame after the gap is accepted).
 #[derive(Debug, Clone)]
-struct Track<M> {
-    rx: Receiver<M>,
-    newest: Option<(M, u64)>,
+struct Received {
+    counter: Option<CounterState>,
+    stats: RxStats,
+    newest_ns: Option<u64>,
     timeout_ns: u64,
     stale: bool,
 }
 
-impl<M: Message> Track<M> {
-    fn new(timeout_ms: u32, max_delta: u8) -> Self {
-        Self {
-            rx: Receiver::new(max_delta),
-            newest: None,
-            timeout_ns: u64::from(timeout_ms) * 1_000_000,
-            stale: true,
+impl Received {
+    fn resync(&mut self) {
+        if let Some(c) = self.counter.as_mut() {
+            c.resync();
         }
     }
 
-    fn on_frame(&mut self, data: &[u8], t_ns: u64) -> Verdict {
-        match self.rx.receive(data) {
-            Ok(acc) => {
-                self.newest = Some((acc.message, t_ns));
-                Verdict::Accepted
-            }
-            Err(e) => Verdict::Rejected(e.kind()),
-        }
-    }
-
-    /// The newest valid message if it is within its timeout at `now_ns`,
-    /// without marking the track stale.
-    fn peek(&self, now_ns: u64) -> Option<M> {
-        self.newest
-            .filter(|(_, t)| now_ns.saturating_sub(*t) <= self.timeout_ns)
-            .map(|(m, _)| m)
-    }
-
-    /// The newest valid message if it is within its timeout at `now_ns`,
-    /// with its age. A track that went stale forgets its counter, so that
-    /// the sender's first frame after the gap is accepted.
-    fn fresh(&mut self, now_ns: u64) -> (Option<M>, u64) {
-        let Some((m, t)) = self.newest else {
-            return (None, u64::MAX);
-        };
-        let age = now_ns.saturating_sub(t);
-        if age <= self.timeout_ns {
+    /// Resynchronises the counter once the message has gone stale.
+    fn age_out(&mut self, now_ns: u64) {
+        let Some(t) = self.newest_ns else { return };
+        if now_ns.saturating_sub(t) <= self.timeout_ns {
             self.stale = false;
-            (Some(m), age)
-        } else {
-            if !self.stale {
-                self.rx.resync();
-                self.stale = true;
-            }
-            (None, age)
+        } else if !self.stale {
+            self.resync();
+            self.stale = true;
         }
     }
+}
+
+/// A lead object's report.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct LeadReport {
+    valid: bool,
+    dist_m: f64,
+    v_rel_mps: f64,
+}
+
+/// The driver's controls, each from its own message perhaps.
+#[derive(Debug, Clone, Copy)]
+struct Driver {
+    arm: Newest<bool>,
+    brake_pedal: Newest<bool>,
+    accel_pct: Newest<f64>,
 }
 
 /// One cycle's result, with everything needed to log it.
@@ -164,35 +207,49 @@ pub struct CycleOutput {
     pub outputs: Outputs,
     /// Freshness of each input.
     pub fresh: Freshness,
-    /// The `BRAKE_CMD` frame to send.
+    /// The brake command frame to send.
     pub cmd: Frame,
-    /// The `BRAKE_CTRL_STATUS` frame to send.
+    /// The status frame to send.
     pub status: Frame,
+    /// The radar track chosen as the lead, and why (None: the profile's
+    /// lead is one computed object).
+    pub radar: Option<Choice>,
 }
 
-/// The controller with its receive and send side of the bus.
+/// A message felbrake sends: its counter.
+#[derive(Debug, Clone, Copy)]
+struct Sending {
+    counter: u16,
+}
+
+/// The controller with its receive and send side of the buses.
 #[derive(Debug, Clone)]
 pub struct ControlNode {
     ctrl: Controller,
     cfg: NodeConfig,
-    wheel: Track<WheelSpeeds>,
-    lead: Track<LeadObject>,
-    pressure: Track<BrakePressure>,
-    driver: Track<DriverInput>,
+    vehicle: Arc<Vehicle>,
+    received: Vec<Received>,
+    /// The four wheel speeds, in km/h (the plausibility limits' unit).
+    wheel: Newest<[f64; 4]>,
+    lead: Newest<LeadReport>,
+    /// The brake pressure, Pa.
+    pressure: Newest<f64>,
+    driver: Driver,
+    tracks: Option<Tracks>,
     lead_wheel_mps: Option<f64>,
     /// The last accepted lead report with an object: the track a report
     /// must continue (a report without an object, a radar dropout for a
     /// frame, does not end it).
-    lead_track: Option<(LeadObject, u64)>,
+    lead_track: Option<(LeadReport, u64)>,
     /// The last lead report that did not continue the track: a new object
     /// is believed once a second report continues it; a random payload
     /// that passed CRC-8 is not followed by one that continues it.
-    lead_candidate: Option<(LeadObject, u64)>,
+    lead_candidate: Option<(LeadReport, u64)>,
     /// A frame of an input message was rejected since the last cycle.
     rejected_since_cycle: bool,
     ignored: u64,
-    tx_cmd: Sender<BrakeCmd>,
-    tx_status: Sender<BrakeCtrlStatus>,
+    tx_cmd: Sending,
+    tx_status: Sending,
 }
 
 /// The wheel speeds may differ by this much plus `WHEEL_SPREAD_SHARE` of
@@ -211,12 +268,11 @@ const WHEEL_RATE_MARGIN_KPH: f64 = 1.0;
 /// in the DBC's comment) makes a wheel fall from it to 0 in one frame.
 const WHEEL_RATE_FLOOR_KPH: f64 = 4.0;
 
-/// Whether four wheel speeds that passed E2E can be the car's: consistent
-/// with each other, and with `prev`, the last accepted within its timeout,
-/// at a physical rate. About 1 in 256 random payloads pass CRC-8 (a bus
-/// flooded on felbrake's IDs); their speeds are not the car's.
-fn wheels_plausible(m: &WheelSpeeds, prev: Option<(WheelSpeeds, u64)>, t_ns: u64) -> bool {
-    let w = m.all_kph();
+/// Whether four wheel speeds (km/h) that passed E2E can be the car's:
+/// consistent with each other, and with `prev`, the last accepted within
+/// its timeout, at a physical rate. About 1 in 256 random payloads pass
+/// CRC-8 (a bus flooded on felbrake's IDs); their speeds are not the car's.
+fn wheels_plausible(w: [f64; 4], prev: Option<([f64; 4], u64)>, t_ns: u64) -> bool {
     let (lo, hi) = w
         .iter()
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
@@ -230,7 +286,7 @@ fn wheels_plausible(m: &WheelSpeeds, prev: Option<(WheelSpeeds, u64)>, t_ns: u64
     };
     let mean = |w: [f64; 4]| (w.iter().sum::<f64>() / 4.0).max(WHEEL_RATE_FLOOR_KPH);
     let dt_s = t_ns.saturating_sub(t_prev) as f64 * 1e-9;
-    (mean(w) - mean(p.all_kph())).abs() <= WHEEL_RATE_KPH_PER_S * dt_s + WHEEL_RATE_MARGIN_KPH
+    (mean(w) - mean(p)).abs() <= WHEEL_RATE_KPH_PER_S * dt_s + WHEEL_RATE_MARGIN_KPH
 }
 
 /// A lead object's distance may differ from the one its previous report
@@ -250,43 +306,120 @@ const LEAD_REVERSE_MPS: f64 = 3.0;
 /// Whether a lead report can follow `prev` (both with an object): the
 /// distance moved at the relative speed, and that speed changed at a
 /// physical rate. A new object (a cut-in) breaks this once.
-fn lead_continues(m: &LeadObject, prev: &LeadObject, dt_s: f64) -> bool {
-    let v_mean = 0.5 * (m.rel_speed_mps() + prev.rel_speed_mps());
-    let predicted_m = prev.distance_m() + v_mean * dt_s;
-    (m.distance_m() - predicted_m).abs()
-        <= LEAD_DIST_TOL_M + 0.5 * LEAD_REL_ACCEL_MPS2 * dt_s * dt_s
-        && (m.rel_speed_mps() - prev.rel_speed_mps()).abs()
+fn lead_continues(m: &LeadReport, prev: &LeadReport, dt_s: f64) -> bool {
+    let v_mean = 0.5 * (m.v_rel_mps + prev.v_rel_mps);
+    let predicted_m = prev.dist_m + v_mean * dt_s;
+    (m.dist_m - predicted_m).abs() <= LEAD_DIST_TOL_M + 0.5 * LEAD_REL_ACCEL_MPS2 * dt_s * dt_s
+        && (m.v_rel_mps - prev.v_rel_mps).abs()
             <= LEAD_REL_SPEED_TOL_MPS + LEAD_REL_ACCEL_MPS2 * dt_s
 }
 
 /// Whether the lead's own speed (own speed plus relative speed) is one a
 /// vehicle ahead can have.
-fn lead_speed_plausible(m: &LeadObject, own_mps: Option<f64>) -> bool {
-    own_mps.is_none_or(|v| v + m.rel_speed_mps() >= -LEAD_REVERSE_MPS)
+fn lead_speed_plausible(m: &LeadReport, own_mps: Option<f64>) -> bool {
+    own_mps.is_none_or(|v| v + m.v_rel_mps >= -LEAD_REVERSE_MPS)
 }
 
 fn kph_to_mps(v: f64) -> f64 {
     v / 3.6
 }
 
+/// The four wheel speeds of a frame, km/h: their magnitudes (a car that
+/// reports reverse as a negative speed gives felbrake what its own passive
+/// sensors would).
+fn wheel_kph(w: &WheelSignals, bytes: &[u8; 8]) -> [f64; 4] {
+    let kph = |s: &can_defs::profile::Sig| s.unit.to_kph(s.layout.decode(bytes)).abs();
+    match w {
+        WheelSignals::Four(s) => [kph(&s[0]), kph(&s[1]), kph(&s[2]), kph(&s[3])],
+        WheelSignals::One(s) => [kph(s); 4],
+    }
+}
+
+/// Length, checksum, ranges, counter, then the message's own fault flags:
+/// the frames lost before it, or why it was refused.
+fn check(i: &can_defs::profile::Input, st: &mut Received, f: &Frame) -> Result<u8, RxError> {
+    use can_defs::Error;
+    let payload = f.payload();
+    if payload.len() != usize::from(i.len) {
+        return Err(Error::WrongLength {
+            id: i.id,
+            expected: usize::from(i.len),
+            actual: payload.len(),
+        }
+        .into());
+    }
+    i.protection.checksum.verify(i.id, payload)?;
+    let bytes = &f.data;
+    if let Some(r) = i.ranges.iter().find(|r| !r.holds(bytes)) {
+        return Err(Error::OutOfRange {
+            signal: "",
+            raw: r.layout.raw_bits(bytes),
+        }
+        .into());
+    }
+    let lost = match (i.protection.counter, st.counter.as_mut()) {
+        (Some(c), Some(s)) => s.check(c.read(bytes))?,
+        _ => 0,
+    };
+    Ok(lost)
+}
+
 impl ControlNode {
-    /// A node around `ctrl`.
+    /// A node around `ctrl` on felbrake's own message set.
     pub fn new(ctrl: Controller, cfg: NodeConfig) -> Self {
+        Self::on(ctrl, cfg, Vehicle::felbrake())
+    }
+
+    /// A node around `ctrl` on the buses of `vehicle`.
+    pub fn on(ctrl: Controller, cfg: NodeConfig, vehicle: Arc<Vehicle>) -> Self {
         let d = cfg.max_delta_counter;
+        let received = vehicle
+            .inputs
+            .iter()
+            .map(|i| Received {
+                counter: i
+                    .protection
+                    .counter
+                    .map(|c| CounterState::new(d, c.modulus)),
+                stats: RxStats::default(),
+                newest_ns: None,
+                timeout_ns: u64::from(cfg.timeout_ms(i.role.kind())) * 1_000_000,
+                stale: true,
+            })
+            .collect();
+        let tracks = vehicle.tracks.map(|sel| {
+            // A lead unseen for two and a half of the radar's periods is
+            // gone: a frame or two lost is held, as a dropout.
+            let period_ms = vehicle
+                .inputs_of(InputKind::Lead)
+                .map(|(_, i)| i.period_ms)
+                .max()
+                .unwrap_or(50);
+            let hold_ns = u64::from(period_ms) * 2_500_000;
+            let timeout_ns = u64::from(cfg.timeout_lead_object_ms) * 1_000_000;
+            Tracks::new(sel, timeout_ns, hold_ns)
+        });
         Self {
             ctrl,
             cfg,
-            wheel: Track::new(cfg.timeout_wheel_speeds_ms, d),
-            lead: Track::new(cfg.timeout_lead_object_ms, d),
-            pressure: Track::new(cfg.timeout_brake_pressure_ms, d),
-            driver: Track::new(cfg.timeout_driver_input_ms, d),
+            received,
+            wheel: Newest::new(cfg.timeout_wheel_speeds_ms),
+            lead: Newest::new(cfg.timeout_lead_object_ms),
+            pressure: Newest::new(cfg.timeout_brake_pressure_ms),
+            driver: Driver {
+                arm: Newest::new(cfg.timeout_driver_input_ms),
+                brake_pedal: Newest::new(cfg.timeout_driver_input_ms),
+                accel_pct: Newest::new(cfg.timeout_driver_input_ms),
+            },
+            tracks,
             lead_wheel_mps: None,
             lead_track: None,
             lead_candidate: None,
             rejected_since_cycle: false,
             ignored: 0,
-            tx_cmd: Sender::new(),
-            tx_status: Sender::new(),
+            tx_cmd: Sending { counter: 0 },
+            tx_status: Sending { counter: 0 },
+            vehicle,
         }
     }
 
@@ -302,25 +435,35 @@ impl ControlNode {
     pub fn config(&self) -> &NodeConfig {
         &self.cfg
     }
+    /// The vehicle profile it reads and sends by.
+    pub fn vehicle(&self) -> &Arc<Vehicle> {
+        &self.vehicle
+    }
 
     /// Receive counters so far.
     pub fn counters(&self) -> RxCounters {
-        RxCounters {
-            wheel_speeds: *self.wheel.rx.stats(),
-            lead_object: *self.lead.rx.stats(),
-            brake_pressure: *self.pressure.rx.stats(),
-            driver_input: *self.driver.rx.stats(),
+        let mut c = RxCounters {
             ignored: self.ignored,
+            ..RxCounters::default()
+        };
+        for (i, r) in self.vehicle.inputs.iter().zip(&self.received) {
+            let into = match i.role.kind() {
+                InputKind::WheelSpeeds => &mut c.wheel_speeds,
+                InputKind::Lead => &mut c.lead_object,
+                InputKind::BrakePressure => &mut c.brake_pressure,
+                InputKind::Driver => &mut c.driver_input,
+            };
+            into.add(&r.stats);
         }
+        c
     }
 
     /// Forgets every counter state (after a bus restart), so that the first
     /// valid frame of each message is accepted whatever its counter.
     pub fn resync(&mut self) {
-        self.wheel.rx.resync();
-        self.lead.rx.resync();
-        self.pressure.rx.resync();
-        self.driver.rx.resync();
+        for r in &mut self.received {
+            r.resync();
+        }
     }
 
     /// Checks one received frame and keeps it if valid.
@@ -331,67 +474,130 @@ impl ControlNode {
     }
 
     fn check_frame(&mut self, f: &Frame) -> Verdict {
-        let data = f.payload();
-        match f.id {
-            WheelSpeeds::ID => {
-                let before = self.wheel.newest;
-                let prev =
-                    before.filter(|(_, t)| f.t_ns.saturating_sub(*t) <= self.wheel.timeout_ns);
-                let v = self.wheel.on_frame(data, f.t_ns);
-                if v == Verdict::Accepted
-                    && let Some((m, _)) = self.wheel.newest
-                    && !wheels_plausible(&m, prev, f.t_ns)
-                {
-                    self.wheel.newest = before;
-                    self.wheel.rx.reject_implausible();
-                    return Verdict::Rejected(RxKind::Implausible);
-                }
-                v
-            }
-            LeadObject::ID => {
-                let before = self.lead.newest;
-                let v = self.lead.on_frame(data, f.t_ns);
-                if v != Verdict::Accepted {
-                    return v;
-                }
-                // Averaged as the controller averages the cycle's wheel
-                // speeds (in m/s), so that the two agree exactly.
-                let own_mps = self
-                    .wheel
-                    .peek(f.t_ns)
-                    .map(|w| w.all_kph().iter().map(|v| kph_to_mps(*v)).sum::<f64>() / 4.0);
-                if let Some((m, _)) = self.lead.newest
-                    && !self.lead_plausible(&m, own_mps, f.t_ns)
-                {
-                    self.lead.newest = before;
-                    self.lead.rx.reject_implausible();
-                    return Verdict::Rejected(RxKind::Implausible);
-                }
-                self.lead_wheel_mps = own_mps;
-                v
-            }
-            BrakePressure::ID => self.pressure.on_frame(data, f.t_ns),
-            DriverInput::ID => self.driver.on_frame(data, f.t_ns),
-            _ => {
-                self.ignored = self.ignored.saturating_add(1);
-                Verdict::Ignored
-            }
+        let Some(k) = self.vehicle.input_index(f.bus, f.id) else {
+            self.ignored = self.ignored.saturating_add(1);
+            return Verdict::Ignored;
+        };
+        let vehicle = Arc::clone(&self.vehicle);
+        let input = &vehicle.inputs[k];
+        let outcome = check(input, &mut self.received[k], f);
+        self.received[k].stats.record(outcome.as_ref().map(|&l| l));
+        if let Err(e) = outcome {
+            return Verdict::Rejected(e.kind());
+        }
+        if input.faults.iter().any(|fl| fl.read(&f.data)) {
+            self.received[k].stats.reject_accepted(RxKind::Faulted);
+            return Verdict::Rejected(RxKind::Faulted);
+        }
+        let accepted = self.take(&input.role, &f.data, f.t_ns);
+        if accepted {
+            self.received[k].newest_ns = Some(f.t_ns);
+            Verdict::Accepted
+        } else {
+            self.received[k].stats.reject_accepted(RxKind::Implausible);
+            Verdict::Rejected(RxKind::Implausible)
         }
     }
 
-    /// Whether a lead report that passed E2E is plausible: a speed a
-    /// vehicle ahead can have, and continuing the track (within the
+    /// Takes a valid frame's values into its input; false if they are not
+    /// plausible (then nothing changes).
+    fn take(&mut self, role: &Role, bytes: &[u8; 8], t_ns: u64) -> bool {
+        match role {
+            Role::Wheels(w) => {
+                let kph = wheel_kph(w, bytes);
+                let prev = self
+                    .wheel
+                    .value
+                    .filter(|(_, t)| t_ns.saturating_sub(*t) <= self.wheel.timeout_ns);
+                if !wheels_plausible(kph, prev, t_ns) {
+                    return false;
+                }
+                self.wheel.value = Some((kph, t_ns));
+            }
+            Role::Object {
+                valid,
+                distance,
+                rel_speed,
+            } => {
+                let m = LeadReport {
+                    valid: valid.read(bytes),
+                    dist_m: distance.read_si(bytes),
+                    v_rel_mps: rel_speed.read_si(bytes),
+                };
+                let own_mps = self.own_mps_at(t_ns);
+                if !self.lead_plausible(&m, own_mps, t_ns) {
+                    return false;
+                }
+                self.lead.value = Some((m, t_ns));
+                self.lead_wheel_mps = own_mps;
+            }
+            Role::TrackA {
+                slot,
+                distance,
+                lateral,
+                rel_speed,
+                valid,
+                new_track,
+            } => {
+                let r = TrackReport {
+                    dist_m: distance.read_si(bytes),
+                    lat_m: lateral.read_si(bytes),
+                    v_rel_mps: rel_speed.read_si(bytes),
+                    valid: valid.read(bytes),
+                    new_track: new_track.is_some_and(|n| n.read(bytes)),
+                };
+                let own_mps = self.own_mps_at(t_ns);
+                if let Some(t) = self.tracks.as_mut() {
+                    t.on_report(*slot, r, t_ns, own_mps);
+                }
+            }
+            Role::TrackB { slot, score } => {
+                if let (Some(t), Some(s)) = (self.tracks.as_mut(), score) {
+                    t.on_score(*slot, s.read_si(bytes));
+                }
+            }
+            Role::Pressure(s) => self.pressure.value = Some((s.read_si(bytes), t_ns)),
+            Role::Driver {
+                arm,
+                brake_pedal,
+                accelerator,
+            } => {
+                if let Some(a) = arm {
+                    self.driver.arm.value = Some((a.read(bytes), t_ns));
+                }
+                if let Some(b) = brake_pedal {
+                    self.driver.brake_pedal.value = Some((b.read(bytes), t_ns));
+                }
+                if let Some(a) = accelerator {
+                    self.driver.accel_pct.value = Some((a.read_si(bytes), t_ns));
+                }
+            }
+        }
+        true
+    }
+
+    /// The mean wheel speed current at `t_ns`, m/s: averaged as the
+    /// controller averages the cycle's wheel speeds (in m/s), so that the
+    /// two agree exactly.
+    fn own_mps_at(&self, t_ns: u64) -> Option<f64> {
+        self.wheel
+            .fresh(t_ns)
+            .map(|w| w.iter().map(|v| kph_to_mps(*v)).sum::<f64>() / 4.0)
+    }
+
+    /// Whether a lead report that passed its checks is plausible: a speed
+    /// a vehicle ahead can have, and continuing the track (within the
     /// message's timeout) or the candidate. A report with no object is.
     /// Keeps the track and the candidate.
-    fn lead_plausible(&mut self, m: &LeadObject, own_mps: Option<f64>, t_ns: u64) -> bool {
-        if !m.valid() {
+    fn lead_plausible(&mut self, m: &LeadReport, own_mps: Option<f64>, t_ns: u64) -> bool {
+        if !m.valid {
             return true;
         }
         if !lead_speed_plausible(m, own_mps) {
             return false;
         }
         let timeout = self.lead.timeout_ns;
-        let follows = |p: Option<(LeadObject, u64)>| {
+        let follows = |p: Option<(LeadReport, u64)>| {
             p.filter(|(_, t)| t_ns.saturating_sub(*t) <= timeout)
                 .is_some_and(|(p, t)| lead_continues(m, &p, t_ns.saturating_sub(t) as f64 * 1e-9))
         };
@@ -408,93 +614,167 @@ impl ControlNode {
         }
     }
 
+    /// The lead this cycle: the reading, its age, and the radar's choice.
+    fn lead_at(&mut self, now_ns: u64) -> (Option<LeadInput>, u64, Option<Choice>) {
+        if let Some(t) = self.tracks.as_mut() {
+            let age = t.newest_ns().map_or(u64::MAX, |n| now_ns.saturating_sub(n));
+            let fresh = t.fresh(now_ns);
+            let (reading, choice) = t.choose(now_ns);
+            return (fresh.then_some(reading), age, Some(choice));
+        }
+        let age = self.lead.age(now_ns);
+        let lead = self.lead.fresh(now_ns).map(|l| LeadInput {
+            valid: l.valid,
+            dist_m: l.dist_m,
+            v_rel_mps: l.v_rel_mps,
+            wheel_mps: self.lead_wheel_mps,
+            age_s: age as f64 * 1e-9,
+        });
+        (lead, age, None)
+    }
+
+    /// The driver's controls, if every one is fresh, and the oldest's age.
+    fn driver_at(&self, now_ns: u64) -> (Option<DriverInputs>, u64) {
+        let d = &self.driver;
+        let age = d
+            .arm
+            .age(now_ns)
+            .max(d.brake_pedal.age(now_ns))
+            .max(d.accel_pct.age(now_ns));
+        let inputs = match (
+            d.arm.fresh(now_ns),
+            d.brake_pedal.fresh(now_ns),
+            d.accel_pct.fresh(now_ns),
+        ) {
+            (Some(armed), Some(brake_pedal), Some(accel_pedal_pct)) => Some(DriverInputs {
+                armed,
+                brake_pedal,
+                accel_pedal_pct,
+            }),
+            _ => None,
+        };
+        (inputs, age)
+    }
+
     /// One control cycle at `now_ns`, `dt_s` after the previous one;
-    /// `io_fault` is a fault of the bus itself (bus-off, interface down).
-    pub fn cycle(&mut self, now_ns: u64, dt_s: f64, io_fault: Option<FaultCode>) -> CycleOutput {
-        let (wheel, wheel_age) = self.wheel.fresh(now_ns);
-        let (lead, lead_age) = self.lead.fresh(now_ns);
-        let (pressure, pressure_age) = self.pressure.fresh(now_ns);
-        let (driver, driver_age) = self.driver.fresh(now_ns);
+    /// `io_fault` is a fault of the actuator's bus itself (bus-off,
+    /// interface down).
+    pub fn cycle(
+        &mut self,
+        now_ns: u64,
+        dt_s: f64,
+        io_fault: Option<can_defs::FaultCode>,
+    ) -> CycleOutput {
+        for r in &mut self.received {
+            r.age_out(now_ns);
+        }
+        let wheel = self.wheel.fresh(now_ns);
+        let (lead, lead_age, radar) = self.lead_at(now_ns);
+        let pressure = self.pressure.fresh(now_ns);
+        let (driver, driver_age) = self.driver_at(now_ns);
         let fresh = Freshness {
             wheel_speeds: wheel.is_some(),
             lead_object: lead.is_some(),
             brake_pressure: pressure.is_some(),
             driver_input: driver.is_some(),
-            wheel_speeds_age_ns: wheel_age,
+            wheel_speeds_age_ns: self.wheel.age(now_ns),
             lead_object_age_ns: lead_age,
-            brake_pressure_age_ns: pressure_age,
+            brake_pressure_age_ns: self.pressure.age(now_ns),
             driver_input_age_ns: driver_age,
         };
         let inputs = Inputs {
-            wheel_speeds_mps: wheel.map(|w| w.all_kph().map(kph_to_mps)),
-            lead: lead.map(|l| LeadInput {
-                valid: l.valid(),
-                dist_m: l.distance_m(),
-                v_rel_mps: l.rel_speed_mps(),
-                wheel_mps: self.lead_wheel_mps,
-                age_s: lead_age as f64 * 1e-9,
-            }),
-            driver: driver.map(|d| DriverInputs {
-                armed: d.arm_switch(),
-                brake_pedal: d.brake_pedal(),
-                accel_pedal_pct: d.accel_pedal_pct(),
-            }),
-            brake_pressure_pa: pressure.map(|p| p.pressure_mpa() * 1e6),
+            wheel_speeds_mps: wheel.map(|w| w.map(kph_to_mps)),
+            lead,
+            driver,
+            brake_pressure_pa: pressure,
             io_fault,
             rx_rejected: std::mem::take(&mut self.rejected_since_cycle),
         };
         let outputs = self.ctrl.step(&inputs, dt_s);
-        let cmd = self.tx_cmd.protect(brake_cmd(&outputs));
-        let status = self.tx_status.protect(status(&outputs));
+        let out = &self.vehicle.output;
+        let cmd = encode(&out.cmd, out.bus, now_ns, &mut self.tx_cmd, |b| {
+            brake_cmd(&out.cmd_signals, &outputs, b)
+        });
+        let status = encode(&out.status, out.bus, now_ns, &mut self.tx_status, |b| {
+            status(&out.status_signals, &outputs, b)
+        });
         CycleOutput {
             inputs,
             outputs,
             fresh,
-            cmd: Frame::of(&cmd, now_ns),
-            status: Frame::of(&status, now_ns),
+            cmd,
+            status,
+            radar,
         }
     }
 }
 
-fn brake_cmd(o: &Outputs) -> BrakeCmd {
-    // The guard keeps i_cmd in [0, i_max] and i_max <= 5 A, the signal's
-    // range; the clamp only makes that local.
-    let i = if o.i_cmd_a.is_finite() {
-        o.i_cmd_a.clamp(0.0, 5.0)
-    } else {
-        0.0
-    };
-    BrakeCmd::new(o.request, i, o.ramp_ms).unwrap_or_else(|_| release())
+/// A message to send: its signals written by `fill` (all zero where it
+/// cannot write them), its counter and checksum stamped.
+fn encode(
+    m: &TxMessage,
+    bus: u8,
+    now_ns: u64,
+    tx: &mut Sending,
+    fill: impl FnOnce(&mut [u8; 8]) -> bool,
+) -> Frame {
+    let mut bytes = [0u8; 8];
+    if !fill(&mut bytes) {
+        bytes = [0; 8];
+    }
+    stamp(&m.protection, m.id, &mut bytes, usize::from(m.len), tx);
+    Frame::new(m.id, &bytes[..usize::from(m.len).min(8)], now_ns).on_bus(bus)
 }
 
-fn release() -> BrakeCmd {
-    BrakeCmd::from_bytes_unchecked([0; 8])
+/// Writes the next counter and the checksum.
+fn stamp(p: &Protection, id: u32, bytes: &mut [u8; 8], len: usize, tx: &mut Sending) {
+    if let Some(c) = p.counter {
+        c.write(bytes, tx.counter);
+        tx.counter = (tx.counter + 1) % c.modulus.max(1);
+    }
+    p.checksum.stamp(id, &mut bytes[..len.min(8)]);
 }
 
-fn status(o: &Outputs) -> BrakeCtrlStatus {
-    let sat = |v: f64, lo: f64, hi: f64| if v.is_finite() { v.clamp(lo, hi) } else { 0.0 };
-    let fault = if o.fault == FaultCode::None && o.flags.nan_fallback {
-        FaultCode::NonFinite
+fn brake_cmd(s: &CmdSignals, o: &Outputs, b: &mut [u8; 8]) -> bool {
+    // The guard keeps i_cmd in [0, i_max], within the signal's range (the
+    // profile checks it); the saturation only makes that local.
+    let (cur, unit) = s.current;
+    let i = cur.saturate(unit.from_si(o.i_cmd_a));
+    let (ramp, ramp_unit) = s.ramp;
+    s.request.write(b, o.request);
+    cur.encode(b, i) && ramp.encode(b, ramp_unit.from_si(f64::from(o.ramp_ms)))
+}
+
+fn status(s: &StatusSignals, o: &Outputs, b: &mut [u8; 8]) -> bool {
+    let fault = if o.fault == can_defs::FaultCode::None && o.flags.nan_fallback {
+        can_defs::FaultCode::NonFinite
     } else {
         o.fault
     };
-    BrakeCtrlStatus::new(
-        o.state as u8,
-        fault as u8,
-        o.flags.floor_active,
-        sat(o.i_ff_a, -2.048, 2.047),
-        sat(o.i_fb_a, -2.048, 2.047),
-        sat(o.v_des_mps * 3.6, 0.0, 655.35),
-    )
-    .unwrap_or_else(|_| BrakeCtrlStatus::from_bytes_unchecked([0; 8]))
+    let sat = |(r, u): (can_defs::profile::Range, can_defs::profile::Unit), v: f64| {
+        (r, r.saturate(u.from_si(v)))
+    };
+    let ok =
+        s.state.encode(b, f64::from(o.state as u8)) && s.fault.encode(b, f64::from(fault as u8));
+    s.floor.write(b, o.flags.floor_active);
+    ok && [
+        sat(s.i_ff, o.i_ff_a),
+        sat(s.i_fb, o.i_fb_a),
+        sat(s.v_desired, o.v_des_mps),
+    ]
+    .into_iter()
+    .all(|(r, v)| r.encode(b, v))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::ControllerConfig;
-    use can_defs::CtrlState;
     use can_defs::e2e::stamp;
+    use can_defs::{
+        BrakeCmd, BrakeCtrlStatus, BrakePressure, CtrlState, DriverInput, FaultCode, LeadObject,
+        Message, WheelSpeeds,
+    };
 
     const MS: u64 = 1_000_000;
 
