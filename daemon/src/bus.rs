@@ -1,6 +1,8 @@
-//! The control loop's CAN bus on the car: a SocketCAN raw socket
-//! ([`SocketBus`]). The trait it implements, [`CanBus`], is can-defs'; the
-//! lab's in-process car (vplant's `SimBus`) implements it too.
+//! The control loop's CAN buses on the car: a SocketCAN raw socket per
+//! interface ([`SocketBus`]), and the vehicle profile's buses together
+//! ([`MultiBus`]: each frame stamped with its bus, each command sent on
+//! its own). The trait they implement, [`CanBus`], is can-defs'; the lab's
+//! in-process car (vplant's `SimBus`) implements it too.
 //!
 //! It does not allocate once running. It reopens the interface after it
 //! went away through a helper thread, so that the control thread never
@@ -11,7 +13,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use can_defs::socket::{from_socketcan, to_socketcan};
-use can_defs::{BrakePressure, DriverInput, FaultCode, Frame, LeadObject, Message, WheelSpeeds};
+use can_defs::{FaultCode, Frame};
 use socketcan::{CanFilter, CanFrame, CanSocket, Socket, SocketOptions};
 
 pub use can_defs::bus::{CanBus, InProcessBus, NoBus, Recv};
@@ -21,21 +23,28 @@ const CAN_ERR_CRTL: u32 = 0x0000_0004;
 const CAN_ERR_BUSOFF: u32 = 0x0000_0040;
 const CAN_ERR_RESTARTED: u32 = 0x0000_0100;
 
-/// The IDs felbrake reads, for the kernel filter.
-pub const RX_IDS: [u32; 4] = [
-    WheelSpeeds::ID,
-    LeadObject::ID,
-    BrakePressure::ID,
-    DriverInput::ID,
-];
+// Flags and masks of linux/can.h.
+const CAN_EFF_FLAG: u32 = 0x8000_0000;
+const CAN_SFF_MASK: u32 = 0x0000_07FF;
+const CAN_EFF_MASK: u32 = 0x1FFF_FFFF;
+
+/// The kernel filter that passes frames of identifier `id` (standard up
+/// to 0x7FF, extended above).
+fn filter_of(id: u32) -> CanFilter {
+    if id <= CAN_SFF_MASK {
+        CanFilter::new(id, CAN_SFF_MASK)
+    } else {
+        CanFilter::new(id | CAN_EFF_FLAG, CAN_EFF_MASK | CAN_EFF_FLAG)
+    }
+}
 
 /// Opens a raw CAN socket for felbrake: non-blocking, kernel filters for
-/// the IDs it reads, error frames on (bus-off, controller problems,
-/// restarts), receive timestamps.
-pub fn open_socket(iface: &str) -> std::io::Result<CanSocket> {
+/// the IDs it reads there (`ids`), error frames on (bus-off, controller
+/// problems, restarts), receive timestamps.
+pub fn open_socket(iface: &str, ids: &[u32]) -> std::io::Result<CanSocket> {
     let s = CanSocket::open(iface)?;
     s.set_nonblocking(true)?;
-    let filters: Vec<CanFilter> = RX_IDS.iter().map(|&id| CanFilter::new(id, 0x7FF)).collect();
+    let filters: Vec<CanFilter> = ids.iter().map(|&id| filter_of(id)).collect();
     s.set_filters(&filters)?;
     s.set_error_filter(CAN_ERR_CRTL | CAN_ERR_BUSOFF | CAN_ERR_RESTARTED)?;
     s.set_recv_timestamp(true)?;
@@ -79,10 +88,12 @@ impl std::fmt::Debug for SocketBus {
 }
 
 impl SocketBus {
-    /// The bus on `iface`, opened now; a helper thread reopens it every
-    /// `reopen_every` while the control thread asks for it.
-    pub fn open(iface: &str, reopen_every: Duration) -> std::io::Result<Self> {
-        let sock = open_socket(iface)?;
+    /// The bus on `iface`, reading frames of `ids`, opened now; a helper
+    /// thread reopens it every `reopen_every` while the control thread
+    /// asks for it.
+    pub fn open(iface: &str, ids: &[u32], reopen_every: Duration) -> std::io::Result<Self> {
+        let sock = open_socket(iface, ids)?;
+        let ids = ids.to_vec();
         let wanted = Arc::new(AtomicBool::new(false));
         let stop = Arc::new(AtomicBool::new(false));
         let (mut tx, rx) = rtrb::RingBuffer::new(1);
@@ -95,7 +106,7 @@ impl SocketBus {
                     std::thread::sleep(reopen_every);
                     if w.load(Ordering::Acquire)
                         && tx.slots() > 0
-                        && let Ok(sock) = open_socket(&name)
+                        && let Ok(sock) = open_socket(&name, &ids)
                     {
                         w.store(false, Ordering::Release);
                         let _ = tx.push(sock);
@@ -205,6 +216,73 @@ impl CanBus for SocketBus {
     fn maintain(&mut self, _now_ns: u64) {
         if let Ok(s) = self.reopen.ready.pop() {
             self.sock = Some(s);
+        }
+    }
+}
+
+/// The buses of a vehicle profile, each on its own socket: a frame read is
+/// stamped with its bus's index, a frame sent goes out on the bus it names.
+/// The buses are read in turn, one frame each, so that a busy one cannot
+/// starve the others within a cycle's frame budget.
+#[derive(Debug)]
+pub struct MultiBus {
+    buses: Vec<SocketBus>,
+    next: usize,
+    actuator: usize,
+}
+
+impl MultiBus {
+    /// `buses` in the profile's order; `actuator` the index of the one
+    /// felbrake sends its command on, whose faults are the loop's.
+    pub fn new(buses: Vec<SocketBus>, actuator: u8) -> Self {
+        Self {
+            buses,
+            next: 0,
+            actuator: usize::from(actuator),
+        }
+    }
+
+    /// Each bus's own fault, in order.
+    pub fn faults(&self) -> impl Iterator<Item = Option<FaultCode>> + '_ {
+        self.buses.iter().map(CanBus::fault)
+    }
+
+    /// Frames that could not be sent, over all buses.
+    pub fn send_errors(&self) -> u64 {
+        self.buses.iter().map(|b| b.send_errors).sum()
+    }
+}
+
+impl CanBus for MultiBus {
+    fn recv(&mut self, now_ns: u64, wall_ns: u64) -> Recv {
+        let n = self.buses.len();
+        for _ in 0..n {
+            let k = self.next;
+            self.next = (k + 1) % n;
+            match self.buses[k].recv(now_ns, wall_ns) {
+                // The index fits: a profile has at most MAX_BUSES buses.
+                Recv::Frame(f) => return Recv::Frame(f.on_bus(k as u8)),
+                Recv::Empty => {}
+                other => return other,
+            }
+        }
+        Recv::Empty
+    }
+
+    fn send(&mut self, f: &Frame) -> Result<(), i32> {
+        match self.buses.get_mut(usize::from(f.bus)) {
+            Some(b) => b.send(f),
+            None => Err(libc::ENODEV),
+        }
+    }
+
+    fn fault(&self) -> Option<FaultCode> {
+        self.buses.get(self.actuator).and_then(CanBus::fault)
+    }
+
+    fn maintain(&mut self, now_ns: u64) {
+        for b in &mut self.buses {
+            b.maintain(now_ns);
         }
     }
 }

@@ -298,10 +298,11 @@ pub struct CandumpWritten {
 
 /// The frames of a felbrake MCAP log (`/can/rx` and `/can/tx`) as a
 /// candump log, in time order (the MCAP log time, wall clock), streamed
-/// from `log` to `out` with a bounded reordering window.
+/// from `log` to `out` with a bounded reordering window; a frame of bus
+/// `k` on interface `ifaces[k]` (the first where there is none).
 pub fn mcap_to_candump<R: std::io::Read, W: std::io::Write>(
     log: &mut LogReader<R>,
-    iface: &str,
+    ifaces: &[String],
     mut out: W,
 ) -> Result<CandumpWritten, ConvertError> {
     use std::cmp::Reverse;
@@ -330,7 +331,14 @@ pub fn mcap_to_candump<R: std::io::Read, W: std::io::Write>(
         waiting.push(Reverse((
             m.log_time_ns,
             k,
-            format_line(m.log_time_ns, iface, &f),
+            format_line(
+                m.log_time_ns,
+                ifaces
+                    .get(usize::from(f.bus))
+                    .or(ifaces.first())
+                    .map_or("can0", String::as_str),
+                &f,
+            ),
         )));
         k += 1;
         let horizon = m.log_time_ns.saturating_sub(REORDER_WINDOW_NS);
@@ -412,6 +420,7 @@ impl BusLogWriter {
         let j = FrameJson {
             t_mono_ns: bf.t_ns,
             id: bf.frame.id,
+            bus: bf.frame.bus,
             data: bf.frame.payload().to_vec(),
             status: if own { "sent" } else { "unchecked" }.into(),
         };

@@ -2,6 +2,7 @@
 //! loop, the CAN interface, logging and paths, validated at start with
 //! errors that name the bad key and value.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use controller::{ConfigError, ControllerConfig, NodeConfig};
@@ -44,12 +45,17 @@ impl Default for LoopConfig {
     }
 }
 
-/// The CAN interface.
+/// The CAN interfaces.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct CanConfig {
-    /// Interface name (`can0`, `vcan0`).
+    /// Interface name (`can0`, `vcan0`) of felbrake's own message set (the
+    /// built-in profile's one bus).
     pub interface: String,
+    /// A vehicle profile's buses: bus name = interface, for those not on
+    /// the interface the profile names (`pt = "can0"`, `radar = "can1"`).
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub interfaces: BTreeMap<String, String>,
     /// After a bus-off or with the interface down, try to reopen this often, ms.
     pub reopen_interval_ms: u64,
 }
@@ -58,9 +64,21 @@ impl Default for CanConfig {
     fn default() -> Self {
         Self {
             interface: "can0".into(),
+            interfaces: BTreeMap::new(),
             reopen_interval_ms: 500,
         }
     }
+}
+
+/// The car felbrake runs on.
+#[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct VehicleConfig {
+    /// The vehicle profile (`profile.toml`: which of the car's messages,
+    /// from its DBC files beside it, give felbrake its inputs and take its
+    /// command). None: felbrake's own message set (`felbrake.dbc`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub profile: Option<PathBuf>,
 }
 
 /// MCAP compression.
@@ -150,7 +168,9 @@ pub struct Config {
     /// The control loop.
     #[serde(rename = "loop")]
     pub control_loop: LoopConfig,
-    /// The CAN interface.
+    /// The car: its vehicle profile.
+    pub vehicle: VehicleConfig,
+    /// The CAN interfaces.
     pub can: CanConfig,
     /// The MCAP log.
     pub log: LogConfig,
@@ -196,13 +216,25 @@ fn err(key: &str, value: impl ToString, reason: &'static str) -> ConfigError {
     }
 }
 
+/// Whether `s` can be a Linux network interface's name.
+pub fn is_interface_name(s: &str) -> bool {
+    !s.is_empty() && s.len() <= 15 && !s.contains(['/', ' ', '\0'])
+}
+
 impl Config {
     /// Parses and validates a configuration's text; `path` is for messages.
     pub fn from_toml(text: &str, path: &Path) -> Result<Self, ConfigLoadError> {
-        let cfg: Self = toml::from_str(text).map_err(|e| ConfigLoadError::Parse {
+        let mut cfg: Self = toml::from_str(text).map_err(|e| ConfigLoadError::Parse {
             path: path.to_path_buf(),
             message: e.to_string(),
         })?;
+        // A profile named relative to the configuration file lives beside it.
+        if let (Some(p), Some(dir)) = (cfg.vehicle.profile.as_mut(), path.parent())
+            && p.is_relative()
+            && !p.as_os_str().is_empty()
+        {
+            *p = dir.join(&*p);
+        }
         cfg.validate().map_err(|errors| ConfigLoadError::Invalid {
             path: path.to_path_buf(),
             errors,
@@ -287,12 +319,31 @@ impl Config {
                 "must be within 1..14",
             ));
         }
-        let iface = &self.can.interface;
-        if iface.is_empty() || iface.len() > 15 || iface.contains(['/', ' ', '\0']) {
+        let ifaces = std::iter::once(("can.interface".to_string(), &self.can.interface)).chain(
+            self.can
+                .interfaces
+                .iter()
+                .map(|(bus, i)| (format!("can.interfaces.{bus}"), i)),
+        );
+        for (key, iface) in ifaces {
+            if !is_interface_name(iface) {
+                errors.push(err(
+                    &key,
+                    iface,
+                    "must be a network interface name (1..15 characters)",
+                ));
+            }
+        }
+        if self
+            .vehicle
+            .profile
+            .as_ref()
+            .is_some_and(|p| p.as_os_str().is_empty())
+        {
             errors.push(err(
-                "can.interface",
-                iface,
-                "must be a network interface name (1..15 characters)",
+                "vehicle.profile",
+                "\"\"",
+                "must name a profile.toml (or leave it out for felbrake's own messages)",
             ));
         }
         if !(10..=600_000).contains(&self.can.reopen_interval_ms) {

@@ -18,7 +18,7 @@ use can_defs::{CtrlState, FaultCode, Frame};
 use controller::network::N_PARAMS;
 use controller::{ControlNode, RxCounters, Verdict};
 
-use crate::bus::{CanBus, RX_IDS, Recv};
+use crate::bus::{CanBus, Recv};
 use crate::clock::Clock;
 use crate::queue::LogSink;
 use crate::record::{CycleLog, CycleTiming, Event, Record, WeightsReason};
@@ -114,10 +114,6 @@ fn send_retrying<B: CanBus, C: Clock>(
     }
 }
 
-fn rx_slot(id: u32) -> Option<usize> {
-    RX_IDS.iter().position(|&i| i == id)
-}
-
 /// One `/log` line per second at most for a recurring event; every
 /// occurrence is in the log's other topics anyway.
 #[derive(Debug, Clone, Copy, Default)]
@@ -147,8 +143,9 @@ struct LoopState {
     error_frames: u64,
     send_failures: u64,
     send_retries: u64,
-    rejects: [u64; RX_IDS.len()],
-    reject_lines: [OncePerSecond; RX_IDS.len()],
+    /// Per input message of the vehicle profile.
+    rejects: Vec<u64>,
+    reject_lines: Vec<OncePerSecond>,
     send_error_lines: OncePerSecond,
     last_weights: [f64; N_PARAMS],
     last_state: CtrlState,
@@ -186,8 +183,8 @@ impl LoopState {
             error_frames: 0,
             send_failures: 0,
             send_retries: 0,
-            rejects: [0; RX_IDS.len()],
-            reject_lines: [OncePerSecond::default(); RX_IDS.len()],
+            rejects: vec![0; node.vehicle().inputs.len()],
+            reject_lines: vec![OncePerSecond::default(); node.vehicle().inputs.len()],
             send_error_lines: OncePerSecond::default(),
             last_weights: node.controller().network().params(),
             last_state: node.controller().state(),
@@ -232,7 +229,9 @@ impl LoopState {
                     let v = node.on_frame(&f);
                     sink.push(Record::Rx(f, v));
                     n_rx += 1;
-                    if let (Verdict::Rejected(_), Some(k)) = (v, rx_slot(f.id)) {
+                    if let (Verdict::Rejected(_), Some(k)) =
+                        (v, node.vehicle().input_index(f.bus, f.id))
+                    {
                         self.rejects[k] += 1;
                         if self.reject_lines[k].allow(w.mono_ns) {
                             sink.push(Record::Event(

@@ -13,20 +13,28 @@ use crate::run_cmd::{RunArgs, check_host, configure, load, run_on};
 pub fn check_config(path: &Path, quiet: bool) -> Result<()> {
     let (cfg, _) = load(path)?;
     check_host(&cfg)?;
+    let car = felbrake::vehicle::load(&cfg).with_context(|| path.display().to_string())?;
     if !quiet {
         print!(
             "{}",
             toml::to_string(&cfg).context("printing the configuration")?
         );
     }
-    eprintln!("{}: ok", path.display());
+    eprintln!(
+        "{}: ok (vehicle {}: {} messages read on {})",
+        path.display(),
+        car.vehicle.name,
+        car.vehicle.inputs.len(),
+        car.describe()
+    );
     Ok(())
 }
 
 /// `felbrake run`: the loop on the configured CAN interface.
 pub fn run_daemon(a: &RunArgs) -> Result<()> {
     let (cfg, text) = configure(a)?;
-    let where_ = format!("CAN interface {}", cfg.can.interface);
+    let car = felbrake::vehicle::load(&cfg)?;
+    let where_ = format!("vehicle {} on CAN {}", car.vehicle.name, car.describe());
     run_on(
         a,
         &cfg,

@@ -13,6 +13,7 @@
 //! - [`logread`]: reading the logs back, tolerant of a file cut short;
 //! - [`weights`]: atomic save and tolerant load of the weights;
 //! - [`replay`]: replaying logs through the same path, exactly or what-if;
+//! - [`vehicle`]: the car's vehicle profile, checked against the configuration;
 //! - [`run`]: all of it together, as `felbrake run` does it.
 #![deny(missing_docs)]
 #![forbid(unsafe_code)]
@@ -30,4 +31,5 @@ pub mod replay;
 pub mod rt;
 pub mod run;
 pub mod stats;
+pub mod vehicle;
 pub mod weights;

@@ -389,6 +389,7 @@ impl State {
                 let j = FrameJson {
                     t_mono_ns: f.t_ns,
                     id: f.id,
+                    bus: f.bus,
                     data: f.payload().to_vec(),
                     status: verdict_name(*v).to_string(),
                 };
@@ -398,6 +399,7 @@ impl State {
                 let j = FrameJson {
                     t_mono_ns: f.t_ns,
                     id: f.id,
+                    bus: f.bus,
                     data: f.payload().to_vec(),
                     status: if *ok { "sent" } else { "failed" }.to_string(),
                 };

@@ -365,6 +365,49 @@ pub struct CycleJson {
     pub rx_frames: u32,
     /// Log records dropped so far.
     pub log_dropped: u64,
+    /// The lead chosen among the radar's tracks, and why (absent where the
+    /// vehicle profile's lead is one computed object).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub radar: Option<RadarJson>,
+}
+
+/// The cycle's choice of lead among the radar's tracks.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct RadarJson {
+    /// The slot chosen (null: no reading this cycle).
+    pub slot: Option<u8>,
+    /// Why: `no_track`, `none_in_path`, `none_confirmed`, `same_lead`,
+    /// `new_lead`, `held`.
+    #[schemars(with = "String")]
+    pub reason: controller::radar::Reason,
+    /// Fresh valid tracks.
+    pub tracks: u8,
+    /// Of those, in the path.
+    pub in_path: u8,
+    /// Of those, eligible (confirmed, scored).
+    pub eligible: u8,
+    /// The chosen track's distance, m.
+    pub dist_m: Option<f64>,
+    /// Its lateral offset, m.
+    pub lat_m: Option<f64>,
+    /// Its score (null where the radar scores none).
+    pub score: Option<f64>,
+}
+
+impl RadarJson {
+    fn of(c: &controller::radar::Choice) -> Self {
+        let finite = |v: f64| v.is_finite().then_some(v);
+        Self {
+            slot: c.slot,
+            reason: c.reason,
+            tracks: c.valid,
+            in_path: c.in_path,
+            eligible: c.eligible,
+            dist_m: finite(c.dist_m),
+            lat_m: finite(c.lat_m),
+            score: finite(c.score),
+        }
+    }
 }
 
 fn age(ns: u64) -> Option<u64> {
@@ -425,6 +468,7 @@ impl CycleJson {
             missed_deadlines: t.missed_deadlines,
             rx_frames: c.rx_frames,
             log_dropped: t.log_dropped,
+            radar: c.out.radar.as_ref().map(RadarJson::of),
         }
     }
 
@@ -444,6 +488,10 @@ impl CycleJson {
     }
 }
 
+fn is_first_bus(b: &u8) -> bool {
+    *b == 0
+}
+
 /// `/can/rx` and `/can/tx`: one raw frame.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct FrameJson {
@@ -451,6 +499,11 @@ pub struct FrameJson {
     pub t_mono_ns: u64,
     /// CAN ID.
     pub id: u32,
+    /// The bus, as the vehicle profile numbers them (the log's
+    /// `felbrake.profile` metadata names them); absent for the first, so
+    /// that a log on one bus reads as it always did.
+    #[serde(default, skip_serializing_if = "is_first_bus")]
+    pub bus: u8,
     /// Data bytes.
     pub data: Vec<u8>,
     /// rx: accepted, ignored, wrong_length, bad_checksum, counter_repeated,
@@ -469,7 +522,7 @@ impl FrameJson {
                 self.data.len()
             ));
         }
-        Ok(Frame::new(self.id, &self.data, t_ns))
+        Ok(Frame::new(self.id, &self.data, t_ns).on_bus(self.bus))
     }
 
     /// A frame record's payload as the frame, stamped with its

@@ -9,7 +9,10 @@
 //! weights or learning switched, the same inputs show what the controller
 //! would have commanded (open loop: the car's motion is the logged one).
 
-use can_defs::{BrakeCmd, Frame, Message};
+use std::sync::Arc;
+
+use can_defs::Frame;
+use can_defs::profile::Vehicle;
 use controller::{ControlNode, Controller, ControllerConfig, Network, NodeConfig};
 
 use std::collections::{BTreeMap, VecDeque};
@@ -18,6 +21,7 @@ use std::path::{Path, PathBuf};
 use crate::config::Config;
 use crate::logread::{LogFile, LogMessage, LogReadError, LogReader};
 use crate::record::{CycleJson, CycleLog, FrameJson, WeightsJson, WeightsReason, topic};
+use crate::vehicle::{self, Car, VehicleError};
 
 /// Why a log cannot be replayed.
 #[derive(Debug, thiserror::Error)]
@@ -39,6 +43,10 @@ pub enum ReplayError {
         /// Why.
         source: LogReadError,
     },
+    /// The run's vehicle profile (logged, or configured for a bus log)
+    /// cannot be built.
+    #[error(transparent)]
+    Vehicle(#[from] VehicleError),
 }
 
 pub use crate::record::CycleTiming;
@@ -69,6 +77,8 @@ pub struct RunHead {
     pub initial: Network,
     /// The run's configuration text, as given.
     pub config_toml: String,
+    /// The car it ran on: its vehicle profile and interfaces.
+    pub car: Car,
 }
 
 /// The configuration of a felbrake log, from its writer and metadata (the
@@ -76,7 +86,8 @@ pub struct RunHead {
 fn log_config(
     library: &str,
     meta: Option<&BTreeMap<String, String>>,
-) -> Result<(Config, String), ReplayError> {
+    profile: Option<&BTreeMap<String, String>>,
+) -> Result<(Config, String, Car), ReplayError> {
     if !library.starts_with("felbrake") {
         return Err(ReplayError::NotFelbrake(format!(
             "written by {:?}, not felbrake",
@@ -104,7 +115,8 @@ fn log_config(
             serde_json::from_str(e)
                 .map_err(|e| ReplayError::Malformed(format!("the logged configuration: {e}")))
         })?;
-    Ok((config, meta.get("toml").cloned().unwrap_or_default()))
+    let car = vehicle::from_metadata(profile)?;
+    Ok((config, meta.get("toml").cloned().unwrap_or_default(), car))
 }
 
 /// The topics a replay reads.
@@ -138,8 +150,10 @@ impl Topic {
 /// Builds the cycles of a felbrake log from its messages in file order:
 /// each `/control/cycle` record closes a cycle with the frames read and the
 /// command sent before it.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 struct Assembler {
+    /// The brake command's bus and identifier.
+    cmd_at: (u8, u32),
     rx: Vec<Frame>,
     rx_status: Vec<String>,
     cmd: Option<Vec<u8>>,
@@ -148,6 +162,17 @@ struct Assembler {
 }
 
 impl Assembler {
+    fn new(v: &Vehicle) -> Self {
+        Self {
+            cmd_at: (v.output.bus, v.output.cmd.id),
+            rx: Vec::new(),
+            rx_status: Vec::new(),
+            cmd: None,
+            initial: None,
+            cycles: 0,
+        }
+    }
+
     fn push(&mut self, topic: Topic, m: LogMessage) -> Result<Option<LoggedCycle>, ReplayError> {
         let bad = |what: &str, e: serde_json::Error| {
             ReplayError::Malformed(format!("{what} after cycle {}: {e}", self.cycles))
@@ -163,7 +188,7 @@ impl Assembler {
             Topic::Tx => {
                 let j: FrameJson =
                     serde_json::from_slice(&m.data).map_err(|e| bad("a /can/tx frame", e))?;
-                if j.id == BrakeCmd::ID {
+                if (j.bus, j.id) == self.cmd_at {
                     self.cmd = Some(j.data);
                 }
             }
@@ -206,6 +231,7 @@ impl Assembler {
 #[derive(Debug)]
 struct BusGrouper {
     period_ns: u64,
+    vehicle: Arc<Vehicle>,
     /// The end of the open cycle (None before the first frame).
     t_ns: Option<u64>,
     last_ns: u64,
@@ -214,9 +240,10 @@ struct BusGrouper {
 }
 
 impl BusGrouper {
-    fn new(period_ns: u64) -> Self {
+    fn new(period_ns: u64, vehicle: Arc<Vehicle>) -> Self {
         Self {
             period_ns,
+            vehicle,
             t_ns: None,
             last_ns: 0,
             index: 0,
@@ -226,7 +253,7 @@ impl BusGrouper {
 
     /// Takes a frame in; cycles that end before it go to `out`.
     fn push(&mut self, f: Frame, out: &mut VecDeque<LoggedCycle>) {
-        if !crate::bus::RX_IDS.contains(&f.id) {
+        if self.vehicle.input_index(f.bus, f.id).is_none() {
             return;
         }
         let mut t = self.t_ns.unwrap_or(f.t_ns.saturating_add(self.period_ns));
@@ -280,6 +307,8 @@ pub struct Recording {
     pub dropped: u64,
     /// The run's configuration text, as given.
     pub config_toml: String,
+    /// The car it ran on.
+    pub car: Car,
 }
 
 impl Recording {
@@ -289,9 +318,12 @@ impl Recording {
         let first = files
             .first()
             .ok_or_else(|| ReplayError::Empty(" (no file)".into()))?;
-        let (config, config_toml) =
-            log_config(&first.library, first.metadata_of("felbrake.config"))?;
-        let mut asm = Assembler::default();
+        let (config, config_toml, car) = log_config(
+            &first.library,
+            first.metadata_of("felbrake.config"),
+            first.metadata_of(vehicle::METADATA),
+        )?;
+        let mut asm = Assembler::new(&car.vehicle);
         let mut cycles = Vec::new();
         let mut truncated = None;
         for f in files {
@@ -317,6 +349,7 @@ impl Recording {
             truncated,
             dropped,
             config_toml,
+            car,
         })
     }
 
@@ -329,7 +362,8 @@ impl Recording {
         config: Config,
         initial: Network,
     ) -> Result<Self, ReplayError> {
-        let mut g = BusGrouper::new(config.period_ns());
+        let car = vehicle::load(&config)?;
+        let mut g = BusGrouper::new(config.period_ns(), Arc::clone(&car.vehicle));
         let mut out = VecDeque::new();
         for f in frames {
             g.push(*f, &mut out);
@@ -345,6 +379,7 @@ impl Recording {
             truncated: None,
             dropped: 0,
             config_toml: String::new(),
+            car,
         })
     }
 
@@ -486,9 +521,10 @@ impl CycleStream {
         let head = if bus_log {
             bus_head()
         } else {
-            let (config, config_toml) = log_config(
+            let (config, config_toml, car) = log_config(
                 &messages.reader.library,
                 messages.reader.metadata_of("felbrake.config"),
+                messages.reader.metadata_of(vehicle::METADATA),
             )?;
             messages.felbrake = true;
             RunHead {
@@ -496,14 +532,15 @@ impl CycleStream {
                 // Until the logged weights are read, just below.
                 initial: Network::random(0),
                 config_toml,
+                car,
             }
         };
         let mut s = Self {
-            grouper: BusGrouper::new(head.config.period_ns()),
+            grouper: BusGrouper::new(head.config.period_ns(), Arc::clone(&head.car.vehicle)),
+            assembler: Assembler::new(&head.car.vehicle),
             messages,
             head,
             bus_log,
-            assembler: Assembler::default(),
             ready: VecDeque::new(),
             cycles: 0,
             dropped: 0,
@@ -658,7 +695,11 @@ impl Replayer {
         let ncfg = w.can_rx.unwrap_or(head.config.can_rx);
         let net = w.weights.unwrap_or(head.initial);
         Self {
-            node: ControlNode::new(Controller::with_network(ccfg, net), ncfg),
+            node: ControlNode::on(
+                Controller::with_network(ccfg, net),
+                ncfg,
+                Arc::clone(&head.car.vehicle),
+            ),
             first: None,
         }
     }
@@ -708,6 +749,7 @@ pub fn replay(
         config: rec.config.clone(),
         initial: rec.initial,
         config_toml: String::new(),
+        car: rec.car.clone(),
     };
     let mut r = Replayer::new(&head, w);
     for lc in &rec.cycles {

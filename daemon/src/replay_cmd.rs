@@ -68,7 +68,8 @@ pub struct ConvertArgs {
     /// Output: `.mcap` for a candump input, `.log` (candump -l format) for
     /// an MCAP input.
     pub output: PathBuf,
-    /// Interface name written into the candump log.
+    /// Interface name written into the candump log (a log of a vehicle
+    /// profile's several buses names each bus's interface as logged).
     #[arg(long, default_value = "can0")]
     pub iface: String,
     /// Leave out the frames of a candump log that felbrake's bus log cannot
@@ -127,7 +128,13 @@ pub fn convert(a: &ConvertArgs) -> Result<()> {
             let file = std::fs::File::create(&a.output)
                 .with_context(|| format!("writing {}", a.output.display()))?;
             let mut out = std::io::BufWriter::with_capacity(64 * 1024, file);
-            let w = candump::mcap_to_candump(&mut log, &a.iface, &mut out)
+            // Each bus by the interface its run had, where the log names
+            // its buses.
+            let ifaces = match log.metadata_of(felbrake::vehicle::METADATA) {
+                Some(m) => felbrake::vehicle::from_metadata(Some(m))?.interfaces,
+                None => vec![a.iface.clone()],
+            };
+            let w = candump::mcap_to_candump(&mut log, &ifaces, &mut out)
                 .with_context(|| a.input.display().to_string())?;
             out.flush()
                 .with_context(|| format!("writing {}", a.output.display()))?;
@@ -171,10 +178,14 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
         return to_bus(&a.logs, iface);
     }
     let mut what = WhatIf::default();
+    // A bus log runs on the car the configuration names (a felbrake log
+    // on the car it logged).
+    let mut bus_car = None;
     if let Some(p) = &a.config {
         let cfg = Config::load(p)?;
         what.controller = Some(cfg.controller);
         what.can_rx = Some(cfg.can_rx);
+        bus_car = Some(cfg);
     }
     if let Some(p) = &a.weights {
         let text =
@@ -186,6 +197,10 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
 
     // A candump log has nothing to compare with; the controller runs on
     // the given (or default) configuration and weights.
+    let bus_car = match bus_car {
+        Some(cfg) => felbrake::vehicle::load(&cfg)?,
+        None => felbrake::vehicle::Car::felbrake("can0"),
+    };
     let mut stream = CycleStream::open(&a.logs, || {
         let mut config = Config::default();
         if let Some(c) = what.controller {
@@ -201,6 +216,7 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
             config,
             initial,
             config_toml: String::new(),
+            car: bus_car,
         }
     })?;
     let bus_log = stream.bus_log;
@@ -428,7 +444,12 @@ impl ReplayWriter {
             compression: Compression::Zstd,
             flush_interval: Duration::from_secs(1),
             sync_interval: Duration::from_secs(3600),
-            metadata: vec![("felbrake.config".into(), meta)],
+            metadata: std::iter::once(("felbrake.config".to_string(), meta))
+                .chain(
+                    felbrake::vehicle::metadata(&head.car)
+                        .map(|m| (felbrake::vehicle::METADATA.to_string(), m)),
+                )
+                .collect(),
             wall_minus_mono_ns: i128::from(wall) - i128::from(first),
             single_file: true,
         };

@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 use can_defs::CtrlState;
 use controller::{ControlNode, Controller};
 
-use crate::bus::{CanBus, InProcessBus, NoBus, SocketBus};
+use crate::bus::{CanBus, InProcessBus, MultiBus, NoBus, SocketBus};
 use crate::clock::{Clock, MonotonicClock, SimClock};
 use crate::config::Config;
 use crate::control::{LoopOptions, LoopReport, LoopShared, run_loop};
@@ -19,12 +19,14 @@ use crate::logger::{Logger, LoggerOptions, LoggerReport, TextLog, level};
 use crate::queue::LogSink;
 use crate::record::{Record, WeightsReason};
 use crate::rt;
+use crate::vehicle::{self, Car, VehicleError};
 use crate::weights::{self, Loaded, Saver, SaverHandle};
 
 /// The bus to run on.
 #[derive(Debug)]
 pub enum BusChoice<B = NoBus> {
-    /// The configured SocketCAN interface.
+    /// The configured SocketCAN interfaces (one per bus of the vehicle
+    /// profile).
     Socket,
     /// A bus the caller brings, in this process (the lab's virtual car).
     InProcess(InProcess<B>),
@@ -72,6 +74,9 @@ pub enum RunError {
         /// Why.
         source: std::io::Error,
     },
+    /// The vehicle profile is wrong, or does not fit the configuration.
+    #[error(transparent)]
+    Vehicle(#[from] VehicleError),
     /// The log could not be started.
     #[error("starting the MCAP log in {dir}: {source}")]
     Log {
@@ -141,13 +146,15 @@ pub fn run<B: InProcessBus + Send + 'static>(
     opts: &RunOptions,
     stop: Arc<AtomicBool>,
 ) -> Result<RunReport, RunError> {
+    let car = vehicle::load(cfg)?;
     let (loaded, weights_source) = load_weights(cfg);
-    let node = ControlNode::new(
+    let node = ControlNode::on(
         Controller::with_network(cfg.controller, loaded.network()),
         cfg.can_rx,
+        Arc::clone(&car.vehicle),
     );
     // The log, before anything that could need reporting.
-    let (sink, logger, text) = start_log(cfg, config_text, &bus, opts, &weights_source)?;
+    let (sink, logger, text) = start_log(cfg, config_text, &car, &bus, opts, &weights_source)?;
     let say = |lvl: u8, msg: &str| {
         if let Some(t) = &text {
             t.line(lvl, MonotonicClock.wall_ns(), msg);
@@ -185,7 +192,8 @@ pub fn run<B: InProcessBus + Send + 'static>(
         sink,
         weights,
     };
-    let (control, node, fifo) = match run_control(cfg, opts, bus, parts, &stop, text.as_ref()) {
+    let (control, node, fifo) = match run_control(cfg, &car, opts, bus, parts, &stop, text.as_ref())
+    {
         Ok(r) => r,
         Err(e) => {
             say(level::ERROR, &e.to_string());
@@ -272,6 +280,7 @@ fn load_weights(cfg: &Config) -> (Loaded, String) {
 fn start_log<B: InProcessBus>(
     cfg: &Config,
     config_text: &str,
+    car: &Car,
     bus: &BusChoice<B>,
     opts: &RunOptions,
     weights_source: &str,
@@ -300,7 +309,10 @@ fn start_log<B: InProcessBus>(
     meta.insert("weights_source".to_string(), weights_source.to_string());
     meta.insert("period_ns".to_string(), cfg.period_ns().to_string());
     let bus_name = match bus {
-        BusChoice::Socket => format!("socketcan:{}", cfg.can.interface),
+        BusChoice::Socket if car.interfaces.len() == 1 => {
+            format!("socketcan:{}", car.interfaces[0])
+        }
+        BusChoice::Socket => format!("socketcan:{}", car.describe()),
         BusChoice::InProcess(p) => {
             meta.extend(p.bus.log_metadata());
             format!(
@@ -323,7 +335,9 @@ fn start_log<B: InProcessBus>(
         compression: cfg.log.compression,
         flush_interval: Duration::from_millis(cfg.log.flush_interval_ms),
         sync_interval: Duration::from_millis(cfg.log.sync_interval_ms),
-        metadata: vec![("felbrake.config".to_string(), meta)],
+        metadata: std::iter::once(("felbrake.config".to_string(), meta))
+            .chain(vehicle::metadata(car).map(|m| (vehicle::METADATA.to_string(), m)))
+            .collect(),
         wall_minus_mono_ns: i128::from(wall_ns) - i128::from(mono_ns),
         single_file: false,
     };
@@ -378,6 +392,7 @@ fn hold_dma_latency(cfg: &Config, say: &dyn Fn(u8, &str)) -> Option<rt::DmaLaten
 /// monotonic clock, or the caller's bus on the monotonic or simulated one.
 fn run_control<B: InProcessBus + Send + 'static>(
     cfg: &Config,
+    car: &Car,
     opts: &RunOptions,
     bus: BusChoice<B>,
     parts: LoopParts,
@@ -387,14 +402,19 @@ fn run_control<B: InProcessBus + Send + 'static>(
     let sim_time = bus.simulated_time();
     match bus {
         BusChoice::Socket => {
-            let b = SocketBus::open(
-                &cfg.can.interface,
-                Duration::from_millis(cfg.can.reopen_interval_ms),
-            )
-            .map_err(|source| RunError::Can {
-                iface: cfg.can.interface.clone(),
-                source,
-            })?;
+            let every = Duration::from_millis(cfg.can.reopen_interval_ms);
+            let mut buses = Vec::with_capacity(car.interfaces.len());
+            for (k, iface) in car.interfaces.iter().enumerate() {
+                // The index fits: a profile has at most MAX_BUSES buses.
+                let ids = car.vehicle.input_ids(k as u8);
+                buses.push(SocketBus::open(iface, &ids, every).map_err(|source| {
+                    RunError::Can {
+                        iface: iface.clone(),
+                        source,
+                    }
+                })?);
+            }
+            let b = MultiBus::new(buses, car.vehicle.output.bus);
             control_thread(cfg, opts, b, MonotonicClock, parts, stop, text)
         }
         BusChoice::InProcess(InProcess { bus: b, .. }) if sim_time => {

@@ -319,7 +319,7 @@ fn candump_logs_convert_both_ways_and_a_bus_log_replays() {
     let mut dump = Vec::new();
     let written = candump::mcap_to_candump(
         &mut felbrake::logread::LogReader::open(&path).unwrap(),
-        "vcan0",
+        &["vcan0".to_string()],
         &mut dump,
     )
     .unwrap();
@@ -366,6 +366,7 @@ fn candump_logs_convert_both_ways_and_a_bus_log_replays() {
         config: Config::default(),
         initial: controller::Network::random(1),
         config_toml: String::new(),
+        car: felbrake::vehicle::Car::felbrake("can0"),
     })
     .unwrap();
     assert!(st.bus_log);

@@ -284,12 +284,22 @@ fn a_truncated_log_reads_up_to_its_last_whole_chunk_and_garbage_is_refused() {
     let path = &r.log.as_ref().unwrap().files[0];
     let bytes = std::fs::read(path).unwrap();
     let whole = LogFile::read(&bytes).unwrap().topic(topic::CYCLE).count();
-    for cut in [bytes.len() * 9 / 10, bytes.len() / 2, bytes.len() / 5] {
+    // Cut within the data section: a cut in the summary after it (a
+    // chunk index per record here, a tenth of the file or more) leaves
+    // every message whole. The footer (opcode, length, summary start,
+    // summary offset start, CRC) precedes the closing magic.
+    let footer = bytes.len() - 8 - 29;
+    let data_end = usize::try_from(u64::from_le_bytes(
+        bytes[footer + 9..footer + 17].try_into().unwrap(),
+    ))
+    .unwrap();
+    assert!(data_end > 0 && data_end < bytes.len(), "{data_end}");
+    for cut in [data_end * 9 / 10, data_end / 2, data_end / 5] {
         let f = LogFile::read(&bytes[..cut]).unwrap();
-        assert!(f.truncated.is_some());
+        assert!(f.truncated.is_some(), "cut at {cut} of {}", bytes.len());
         let n = f.topic(topic::CYCLE).count();
         assert!(n < whole);
-        if cut > bytes.len() / 2 {
+        if cut > data_end / 2 {
             assert!(n > whole / 3, "{n} of {whole}");
         }
         // What was read is a prefix of the whole run.
