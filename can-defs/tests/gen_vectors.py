@@ -18,6 +18,9 @@ import sys
 import cantools
 from crccheck.crc import Crc8SaeJ1850
 
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+from vectors_out import write_or_check  # noqa: E402
+
 HERE = pathlib.Path(__file__).resolve().parent
 DBC = HERE.parent / "felbrake.dbc"
 OUT = HERE / "vectors.json"
@@ -99,18 +102,9 @@ def main():
     text = json.dumps({"generator": "can-defs/tests/gen_vectors.py",
                        "cantools": cantools.__version__,
                        "vectors": vectors}, indent=1, sort_keys=True) + "\n"
-    if "--check" in sys.argv:
-        old = OUT.read_text() if OUT.exists() else ""
-        # The cantools version is informative; the vectors must agree.
-        strip = lambda t: [l for l in t.splitlines() if '"cantools"' not in l]
-        if strip(old) != strip(text):
-            print(f"{OUT} is out of date: run {__file__}", file=sys.stderr)
-            sys.exit(1)
-        print(f"{OUT.name}: {len(vectors)} vectors up to date")
-        return
-    OUT.write_text(text)
-    print(f"wrote {len(vectors)} vectors to {OUT}")
-
+    # The cantools version is informative; the vectors must agree.
+    strip = lambda t: [l for l in t.splitlines() if '"cantools"' not in l]
+    write_or_check(OUT, text, len(vectors), lambda old, new: strip(old) == strip(new))
 
 if __name__ == "__main__":
     main()
