@@ -23,8 +23,13 @@ pub struct CarOnWire {
 impl CarOnWire {
     /// The scenario's car at time 0, nothing in flight.
     pub fn new(sc: &Scenario) -> Self {
+        Self::on(sc, &can_defs::profile::Vehicle::felbrake())
+    }
+
+    /// The scenario's car on the buses of `profile`.
+    pub fn on(sc: &Scenario, profile: &std::sync::Arc<can_defs::profile::Vehicle>) -> Self {
         Self {
-            ecu: VehicleEcu::new(sc),
+            ecu: VehicleEcu::on(sc, profile),
             to_ctrl: Wire::with_capacity(256),
             to_car: Wire::with_capacity(16),
             faults: WireFaults::new(&sc.faults, Rng::new(sc.seed, 2)),

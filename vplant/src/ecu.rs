@@ -9,11 +9,20 @@
 //! held for `cmd_hold_ms`, then released. Sender-side faults of the scenario
 //! (stuck counter, NaN, sensor dropout, a failing actuator) happen here;
 //! wire faults happen in [`crate::wire`]. Pure: time is the caller's.
+//!
+//! On a vehicle profile other than felbrake's own message set the car
+//! speaks that profile ([`crate::profiled`]): the same plant, sensors and
+//! brake unit, the profile's messages on its buses, and the radar's track
+//! slots from the scenario's `[radar]` scene.
+
+use std::sync::Arc;
 
 use can_defs::e2e::{Receiver, RxStats, Sender, stamp};
+use can_defs::profile::{MAX_TRACKS, Vehicle as Profile};
 use can_defs::{BrakeCmd, BrakePressure, DriverInput, Frame, LeadObject, Message, WheelSpeeds};
 
 use crate::actuator::Actuator;
+use crate::profiled::{Command, ProfiledCar, Reports};
 use crate::rng::Rng;
 use crate::scenario::{FaultKind, FaultSpec, Scenario};
 use crate::sensors::Sensors;
@@ -162,7 +171,9 @@ pub struct VehicleEcu {
     lead_tx: Tx<LeadObject>,
     driver: Tx<DriverInput>,
     rx_cmd: Receiver<BrakeCmd>,
-    cmd: Option<(BrakeCmd, u64)>,
+    /// The car on another vehicle profile's buses (None: felbrake's own).
+    profiled: Option<Box<ProfiledCar>>,
+    cmd: Option<(Command, u64)>,
     /// The current applied when the newest command arrived, where its ramp
     /// starts, A.
     ramp_from_a: f64,
@@ -175,7 +186,19 @@ pub struct VehicleEcu {
 }
 
 impl VehicleEcu {
-    /// The car at the start of the scenario.
+    /// The car at the start of the scenario, on the buses of `profile`.
+    pub fn on(sc: &Scenario, profile: &Arc<Profile>) -> Self {
+        let mut ecu = Self::new(sc);
+        if !Arc::ptr_eq(profile, &Profile::felbrake()) {
+            ecu.profiled = Some(Box::new(ProfiledCar::new(
+                Arc::clone(profile),
+                sc.ecu.max_delta_counter,
+            )));
+        }
+        ecu
+    }
+
+    /// The car at the start of the scenario, on felbrake's own messages.
     pub fn new(sc: &Scenario) -> Self {
         let step_s = f64::from(sc.ecu.step_us) * 1e-6;
         let vehicle = Vehicle::new(sc.vehicle, sc.road, sc.drive);
@@ -192,6 +215,7 @@ impl VehicleEcu {
             lead_tx: Tx::new(5_000_000),
             driver: Tx::new(7_000_000),
             rx_cmd: Receiver::new(sc.ecu.max_delta_counter),
+            profiled: None,
             cmd: None,
             ramp_from_a: 0.0,
             cmd_expired: false,
@@ -229,19 +253,30 @@ impl VehicleEcu {
     /// The brake unit's counts.
     pub fn brake_unit_stats(&self) -> BrakeUnitStats {
         BrakeUnitStats {
-            rx: *self.rx_cmd.stats(),
+            rx: match &self.profiled {
+                Some(p) => *p.rx_stats(),
+                None => *self.rx_cmd.stats(),
+            },
             timeouts: self.timeouts,
         }
     }
 
     /// A frame from the bus; only BRAKE_CMD concerns the car.
     pub fn on_frame(&mut self, f: &Frame) {
-        if f.id != BrakeCmd::ID {
-            return;
-        }
-        if let Ok(acc) = self.rx_cmd.receive(f.payload()) {
+        let cmd = match self.profiled.as_mut() {
+            Some(p) => p.on_frame(f),
+            None if f.id == BrakeCmd::ID => {
+                self.rx_cmd.receive(f.payload()).ok().map(|acc| Command {
+                    request: acc.message.request(),
+                    current_a: acc.message.solenoid_current_a(),
+                    ramp_ms: u32::from(acc.message.ramp_ms()),
+                })
+            }
+            None => None,
+        };
+        if let Some(c) = cmd {
             self.ramp_from_a = self.truth.i_applied_a;
-            self.cmd = Some((acc.message, f.t_ns));
+            self.cmd = Some((c, f.t_ns));
             self.cmd_expired = false;
         }
     }
@@ -252,10 +287,10 @@ impl VehicleEcu {
     fn applied_current_a(&mut self) -> f64 {
         let hold_ns = (self.sc.ecu.cmd_hold_ms * 1e6) as u64;
         match self.cmd {
-            Some((c, t)) if self.t_ns.saturating_sub(t) <= hold_ns && c.request() => {
-                let ramp_ns = u64::from(c.ramp_ms()) * 1_000_000;
+            Some((c, t)) if self.t_ns.saturating_sub(t) <= hold_ns && c.request => {
+                let ramp_ns = u64::from(c.ramp_ms) * 1_000_000;
                 let since_ns = self.t_ns.saturating_sub(t);
-                let target = c.solenoid_current_a();
+                let target = c.current_a;
                 if since_ns >= ramp_ns {
                     target
                 } else {
@@ -270,6 +305,9 @@ impl VehicleEcu {
                     self.timeouts += 1;
                     // Next command after a gap starts a new counter sequence.
                     self.rx_cmd.resync();
+                    if let Some(p) = self.profiled.as_mut() {
+                        p.resync();
+                    }
                 }
                 0.0
             }
@@ -322,6 +360,10 @@ impl VehicleEcu {
     }
 
     fn send_due(&mut self, send: &mut impl FnMut(Frame)) {
+        if self.profiled.is_some() {
+            self.send_profiled(send);
+            return;
+        }
         let now = self.t_ns;
         let truth = self.truth;
         let faults = &self.sc.faults;
@@ -370,6 +412,42 @@ impl VehicleEcu {
             if let Ok(m) = DriverInput::new(d.arm, d.brake_pedal, d.accel_pct) {
                 send(self.driver.finish(m, faults, t_s, now, &mut self.fault_rng));
             }
+        }
+    }
+}
+
+impl VehicleEcu {
+    /// The sensors' reports on a vehicle profile's buses: sampled each
+    /// step, sent as each message falls due.
+    fn send_profiled(&mut self, send: &mut impl FnMut(Frame)) {
+        let now = self.t_ns;
+        let truth = self.truth;
+        let t_s = truth.t_s;
+        let wheels_kph = self.sensors.wheel_speeds_kph(truth.v_mps);
+        let pressure_pa = self.sensors.pressure_mpa(truth.p_brake_pa) * 1e6;
+        let lead = self
+            .sc
+            .lead
+            .present
+            .then_some((truth.gap_m, truth.v_lead_mps - truth.v_mps));
+        let r = self.sensors.radar(lead);
+        let tracks: [_; MAX_TRACKS] = self.sc.radar.tracks(
+            t_s,
+            r.valid.then_some((r.dist_m, r.v_rel_mps)),
+            truth.x_m,
+            truth.v_mps,
+        );
+        let reports = Reports {
+            wheels_kph,
+            lead: (r.valid, r.dist_m, r.v_rel_mps),
+            tracks: &tracks,
+            pressure_pa,
+            driver: self.sc.driver_at(t_s),
+        };
+        let faults = &self.sc.faults;
+        let dropped = |id| fault_active(faults, FaultKind::SensorDropout, t_s, id);
+        if let Some(p) = self.profiled.as_mut() {
+            p.send_due(now, &reports, dropped, send);
         }
     }
 }

@@ -9,6 +9,8 @@
 //! - [`scenario`]: TOML scenario files, and the paper's conditions built in;
 //! - [`ecu`]: the car's side of the bus (sends the sensors at their periods,
 //!   applies BRAKE_CMD like a real brake unit), pure and clocked by the caller;
+//! - [`profiled`]: the car's side of any vehicle profile's buses (a real
+//!   car's messages, its radar's track slots from [`radar_scene`]);
 //! - [`carwire`]: the car and the wire both ways, stepped by one routine;
 //! - [`lockstep`]: the controller node and the car in one process, frames
 //!   passing as bytes, deterministic;
@@ -25,6 +27,8 @@ pub mod carwire;
 pub mod ecu;
 pub mod lockstep;
 pub mod metrics;
+pub mod profiled;
+pub mod radar_scene;
 pub mod rng;
 pub mod scenario;
 pub mod sensors;

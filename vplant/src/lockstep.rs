@@ -193,6 +193,15 @@ impl Lockstep {
         }
     }
 
+    /// The same run on the buses of a vehicle profile: the car speaks it,
+    /// the node reads it.
+    pub fn on_vehicle(mut self, profile: std::sync::Arc<can_defs::profile::Vehicle>) -> Self {
+        self.car = CarOnWire::on(&self.sc, &profile);
+        let ctrl = self.node.controller().clone();
+        self.node = ControlNode::on(ctrl, self.sc.node, profile);
+        self
+    }
+
     /// The controller node.
     pub fn node(&self) -> &ControlNode {
         &self.node

@@ -8,6 +8,7 @@ use controller::{ControllerConfig, NodeConfig};
 use serde::{Deserialize, Serialize};
 
 use crate::actuator::ActuatorParams;
+use crate::radar_scene::RadarScene;
 use crate::sensors::SensorParams;
 use crate::vehicle::{Drive, Road, VehicleParams};
 
@@ -257,6 +258,10 @@ pub struct Scenario {
     /// Receive timeouts of the controller node, for the lockstep simulation.
     #[serde(default)]
     pub node: NodeConfig,
+    /// The radar's scene around the lead, for a vehicle profile whose lead
+    /// is the radar's tracks.
+    #[serde(default, skip_serializing_if = "RadarScene::is_plain")]
+    pub radar: RadarScene,
 }
 
 /// A scenario that does not parse or is out of range.
@@ -349,6 +354,13 @@ impl Scenario {
                 reason: reason.to_string(),
             })
         };
+        if let Err((key, value, reason)) = self.radar.validate() {
+            return Err(ScenarioError::Invalid {
+                key,
+                value,
+                reason: reason.to_string(),
+            });
+        }
         let v = &self.vehicle;
         // Each within its bounds: above 0 (`true`) or 0 and above, and at
         // most a 50 t vehicle, a tyre's friction of 3, an hour of

@@ -8,7 +8,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
 use can_defs::bus::{CanBus, InProcessBus, Recv};
-use can_defs::{BrakeCmd, BrakeCtrlStatus, FaultCode, Frame, Message};
+use can_defs::{FaultCode, Frame};
 
 use crate::{CarOnWire, Scenario, Truth};
 
@@ -67,8 +67,17 @@ impl SimBus {
     /// earlier than that on its own clock (simulated time from 0) starts
     /// the car with it instead.
     pub fn new(sc: &Scenario, first_cycle_ns: u64) -> Self {
+        Self::on(sc, first_cycle_ns, &can_defs::profile::Vehicle::felbrake())
+    }
+
+    /// As [`SimBus::new`], the car on the buses of a vehicle profile.
+    pub fn on(
+        sc: &Scenario,
+        first_cycle_ns: u64,
+        profile: &Arc<can_defs::profile::Vehicle>,
+    ) -> Self {
         Self {
-            car: CarOnWire::new(sc),
+            car: CarOnWire::on(sc, profile),
             origin: None,
             first_cycle_ns,
             last_now: 0,
@@ -113,12 +122,12 @@ impl CanBus for SimBus {
     }
 
     fn send(&mut self, f: &Frame) -> Result<(), i32> {
-        if f.id == BrakeCmd::ID || f.id == BrakeCtrlStatus::ID {
-            let t = self
-                .last_now
-                .saturating_sub(self.origin.unwrap_or(self.last_now));
-            self.car.send_to_car(*f, t);
-        }
+        // felbrake sends its command and status only; the car reads the
+        // command of its profile.
+        let t = self
+            .last_now
+            .saturating_sub(self.origin.unwrap_or(self.last_now));
+        self.car.send_to_car(*f, t);
         Ok(())
     }
 
