@@ -298,11 +298,12 @@ pub struct CandumpWritten {
 
 /// The frames of a felbrake MCAP log (`/can/rx` and `/can/tx`) as a
 /// candump log, in time order (the MCAP log time, wall clock), streamed
-/// from `log` to `out` with a bounded reordering window; a frame of bus
-/// `k` on interface `ifaces[k]` (the first where there is none).
+/// from `log` to `out` with a bounded reordering window. A log of a
+/// vehicle profile's buses (its `felbrake.profile` metadata) puts each
+/// bus's frames on the interface its run had; any other on `iface`.
 pub fn mcap_to_candump<R: std::io::Read, W: std::io::Write>(
     log: &mut LogReader<R>,
-    ifaces: &[String],
+    iface: &str,
     mut out: W,
 ) -> Result<CandumpWritten, ConvertError> {
     use std::cmp::Reverse;
@@ -319,7 +320,19 @@ pub fn mcap_to_candump<R: std::io::Read, W: std::io::Write>(
         writeln!(out, "{}", line.2)
     };
     let mut k = 0u64;
+    let mut ifaces: Option<Vec<String>> = None;
     while let Some(m) = log.next_message()? {
+        // The metadata precedes the messages: known by the first one.
+        if ifaces.is_none() {
+            ifaces = Some(match log.metadata_of(crate::vehicle::METADATA) {
+                Some(meta) => {
+                    crate::vehicle::from_metadata(Some(meta))
+                        .map_err(|e| ConvertError::Malformed(e.to_string()))?
+                        .interfaces
+                }
+                None => vec![iface.to_string()],
+            });
+        }
         if !matches!(log.topic_of(&m), Some(topic::CAN_RX | topic::CAN_TX)) {
             continue;
         }
@@ -334,9 +347,9 @@ pub fn mcap_to_candump<R: std::io::Read, W: std::io::Write>(
             format_line(
                 m.log_time_ns,
                 ifaces
-                    .get(usize::from(f.bus))
-                    .or(ifaces.first())
-                    .map_or("can0", String::as_str),
+                    .as_deref()
+                    .and_then(|i| i.get(usize::from(f.bus)))
+                    .map_or(iface, String::as_str),
                 &f,
             ),
         )));

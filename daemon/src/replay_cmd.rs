@@ -128,13 +128,7 @@ pub fn convert(a: &ConvertArgs) -> Result<()> {
             let file = std::fs::File::create(&a.output)
                 .with_context(|| format!("writing {}", a.output.display()))?;
             let mut out = std::io::BufWriter::with_capacity(64 * 1024, file);
-            // Each bus by the interface its run had, where the log names
-            // its buses.
-            let ifaces = match log.metadata_of(felbrake::vehicle::METADATA) {
-                Some(m) => felbrake::vehicle::from_metadata(Some(m))?.interfaces,
-                None => vec![a.iface.clone()],
-            };
-            let w = candump::mcap_to_candump(&mut log, &ifaces, &mut out)
+            let w = candump::mcap_to_candump(&mut log, &a.iface, &mut out)
                 .with_context(|| a.input.display().to_string())?;
             out.flush()
                 .with_context(|| format!("writing {}", a.output.display()))?;

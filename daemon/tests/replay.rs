@@ -31,8 +31,13 @@ fn record_with(dir: &Path, cycles: u64, change: impl FnOnce(&mut Config)) -> Vec
     );
     let mut cfg = Config::from_toml(&text, Path::new("t.toml")).unwrap();
     change(&mut cfg);
+    let car = felbrake::vehicle::load(&cfg).unwrap();
     let bus = BusChoice::in_process(
-        vplant::SimBus::new(&Scenario::builtin("step2").unwrap(), cfg.period_ns()),
+        vplant::SimBus::on(
+            &Scenario::builtin("step2").unwrap(),
+            cfg.period_ns(),
+            &car.vehicle,
+        ),
         false,
     );
     let opts = RunOptions {
@@ -319,7 +324,7 @@ fn candump_logs_convert_both_ways_and_a_bus_log_replays() {
     let mut dump = Vec::new();
     let written = candump::mcap_to_candump(
         &mut felbrake::logread::LogReader::open(&path).unwrap(),
-        &["vcan0".to_string()],
+        "vcan0",
         &mut dump,
     )
     .unwrap();
@@ -445,4 +450,60 @@ fn a_log_recorded_before_the_restructuring_replays_byte_for_byte() {
     replays_exactly(std::slice::from_ref(&fixture), 150);
     let rec = Recording::from_files(&[LogFile::read_path(&fixture).unwrap()]).unwrap();
     assert_eq!(replay(&rec, &WhatIf::default(), |_| {}), None);
+}
+
+#[test]
+fn a_drive_on_a_toyota_s_two_buses_replays_byte_for_byte_without_its_profile_files() {
+    let dir = tempfile::tempdir().unwrap();
+    // The profile and its DBC files, removed once the drive is recorded:
+    // the log carries them.
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("../profiles/toyota-rav4-2018");
+    let copy = dir.path().join("toyota");
+    std::fs::create_dir(&copy).unwrap();
+    for e in std::fs::read_dir(&src).unwrap() {
+        let p = e.unwrap().path();
+        std::fs::copy(&p, copy.join(p.file_name().unwrap())).unwrap();
+    }
+    let logs = record_with(dir.path(), 120, |c| {
+        c.vehicle.profile = Some(copy.join("profile.toml"));
+        c.can.interfaces.insert("radar".into(), "vcan1".into());
+    });
+    std::fs::remove_dir_all(&copy).unwrap();
+    replays_exactly(&logs, 120);
+
+    let f = LogFile::read_path(&logs[0]).unwrap();
+    let meta = f.metadata_of(felbrake::vehicle::METADATA).unwrap();
+    assert_eq!(meta["buses"], "pt=can0,radar=vcan1");
+    let rx: Vec<FrameJson> = f.parsed(topic::CAN_RX).unwrap();
+    let on_radar = rx.iter().filter(|j| j.bus == 1).count();
+    assert!(on_radar > 16 * 2 * 20, "{on_radar} radar frames");
+    assert!(
+        rx.iter().all(|j| j.status == "accepted"),
+        "every frame valid"
+    );
+    let cycles: Vec<serde_json::Value> = f.parsed(topic::CYCLE).unwrap();
+    let chosen = cycles
+        .iter()
+        .filter(|c| c["radar"]["reason"] == "same_lead")
+        .count();
+    assert!(chosen > 100, "{chosen} cycles kept the lead");
+
+    // As a candump log, each bus on its interface.
+    let out = dir.path().join("drive.log");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_felbrake"))
+        .arg("convert")
+        .arg(&logs[0])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = std::fs::read_to_string(&out).unwrap();
+    assert!(
+        text.lines().any(|l| l.contains(" vcan1 210#")),
+        "TRACK_A_0 (0x210) on vcan1"
+    );
+    assert!(
+        text.lines().any(|l| l.contains(" can0 0AA#")),
+        "WHEEL_SPEEDS (0xAA) on can0"
+    );
 }

@@ -42,6 +42,8 @@ pub fn run(a: &SimRunArgs) -> Result<()> {
             "simulated time"
         }
     );
-    let bus = BusChoice::in_process(SimBus::new(&sc, cfg.period_ns()), a.realtime);
+    // The car speaks the configured vehicle profile, as the daemon reads it.
+    let car = felbrake::vehicle::load(&cfg)?;
+    let bus = BusChoice::in_process(SimBus::on(&sc, cfg.period_ns(), &car.vehicle), a.realtime);
     run_on(&a.run, &cfg, &text, bus, &where_, max_cycles)
 }
