@@ -58,7 +58,7 @@ def read_log(d):
     return topics
 
 
-def read_candump(path):
+def read_candump(path, with_iface=False):
     frames = []
     with open(path) as f:
         for line in f:
@@ -66,7 +66,8 @@ def read_candump(path):
             if len(parts) != 3 or "#" not in parts[2]:
                 continue
             ident, data = parts[2].split("#", 1)
-            frames.append((float(parts[0].strip("()")), int(ident, 16), bytes.fromhex(data)))
+            frame = (float(parts[0].strip("()")), int(ident, 16), bytes.fromhex(data))
+            frames.append(frame + (parts[1],) if with_iface else frame)
     return frames
 
 
@@ -74,7 +75,7 @@ def e2e_ok(msg, data):
     return data[0] == e2e_crc(msg.dbc.attributes["E2E_DataID"].value, data)
 
 
-def common(name, d, t):
+def common(name, d, t, cmd_id=BRAKE_CMD, db=DB):
     report = json.load(open(os.path.join(d, "report.json")))
     c = report["control"]
     cycles = t.get("/control/cycle", [])
@@ -90,13 +91,13 @@ def common(name, d, t):
     lat = c["wake_latency"]
 
     frames = read_candump(os.path.join(d, "candump.log"))
-    cmds = [(ts, data) for ts, i, data in frames if i == BRAKE_CMD]
+    cmds = [(ts, data) for ts, i, data in frames if i == cmd_id]
     check(len(cmds) >= len(cycles) * 0.9, f"{name}: BRAKE_CMD on the bus ({len(cmds)} for {len(cycles)} cycles)")
-    msg = DB.get_message_by_frame_id(BRAKE_CMD)
+    msg = db.get_message_by_frame_id(cmd_id)
     bad_crc = bad_counter = 0
     prev = None
     for ts, data in cmds:
-        DB.decode_message(BRAKE_CMD, data)  # raises on a frame the DBC cannot decode
+        db.decode_message(cmd_id, data)  # raises on a frame the DBC cannot decode
         if not e2e_ok(msg, data):
             bad_crc += 1
         ctr = data[1] & 0x0F
@@ -279,12 +280,53 @@ def case_long_drive(name, d, data, t, report, cycles, frames):
     print(f"    peak RSS of felbrake over {span_s:.0f} s: {report['peak_rss_kib'] / 1024:.1f} MiB")
 
 
+def toyota_checksum(frame_id, data):
+    s = (frame_id & 0xFF) + ((frame_id >> 8) & 0xFF) + len(data)
+    return (s + sum(data[:-1])) & 0xFF
+
+
+def case_toyota_two_buses(name, d, data, t, report, cycles, frames):
+    p = plant(d)
+    check(p["stopped"] and p["motion"]["min_gap_m"] > 0, f"{name}: the car stopped short of the lead")
+    # The lockstep reference has felbrake's own messages; on the Toyota's
+    # the same stop lies within 0.1 m (tests/closed_loop.rs), the phase of
+    # the cycles in the car's time moves it up to 0.35 m more.
+    check(abs(p["stop_error_m"]) <= 0.5, f"{name}: stop gap {p['final_gap_m']:.3f} m within 0.5 m of the target")
+    dump = read_candump(os.path.join(d, "candump.log"), with_iface=True)
+    adas = cantools.database.load_file(os.path.join(data, "toyota", "toyota_adas.dbc"))
+    tracks = [(i, x) for _, i, x, iface in dump if iface == "vcan1" and 0x210 <= i <= 0x22F]
+    check(len(tracks) > 32 * 20 * 3, f"{name}: the radar's track slots on vcan1 ({len(tracks)} frames)")
+    bad = sum(1 for i, x in tracks if x[-1] != toyota_checksum(i, x))
+    for i, x in tracks:
+        adas.decode_message(i, x)  # raises on a frame the DBC cannot decode
+    check(bad == 0, f"{name}: every track frame decodes and its Toyota checksum verifies ({bad} bad)")
+    wheels = [x for _, i, x, iface in dump if iface == "vcan0" and i == 0xAA]
+    check(len(wheels) > 8 * 60, f"{name}: WHEEL_SPEEDS (0xAA) on vcan0 ({len(wheels)} frames)")
+    ran = while_plant_ran_on(t, cycles, 0xAA)
+    check(all(c["fault"] == "None" for c in ran), f"{name}: no fault while the plant ran")
+    slots = {c["radar"]["slot"] for c in ran if c.get("radar") and c["radar"]["slot"] is not None}
+    check(slots <= {3, 11, 0}, f"{name}: the lead is only ever the lead's track (slots {sorted(slots)})")
+    check({3, 11, 0} <= slots, f"{name}: the lead followed across its slot changes (slots {sorted(slots)})")
+    rx = t["/can/rx"]
+    check(all(f["status"] == "accepted" for f in rx), f"{name}: every frame felbrake read was valid")
+    log = sorted(glob.glob(os.path.join(d, "log", "*.mcap")))
+    out = subprocess.run([FELBRAKE, "replay", *log], capture_output=True, text=True)
+    check(out.returncode == 0 and "replay matches the log" in out.stderr, f"{name}: the log replays byte for byte: {out.stderr[-300:]}")
+    print(f"    stop gap {p['final_gap_m']:.3f} m; {len(tracks)} track frames on vcan1, {len(wheels)} wheel speeds on vcan0; lead slots {sorted(slots)}")
+
+
+def while_plant_ran_on(t, cycles, wheel_id):
+    last = max(f["t_mono_ns"] for f in t["/can/rx"] if f["id"] == wheel_id and f["status"] == "accepted")
+    return [c for c in cycles if c["t_mono_ns"] <= last]
+
+
 ASSERTIONS = {
     "step2_learned": case_step2_learned,
     "mass_plus200": case_mass_plus200,
     "wheel_speed_loss": case_wheel_speed_loss,
     "bad_checksum": case_bad_checksum,
     "iface_bounce": case_iface_bounce,
+    "toyota_two_buses": case_toyota_two_buses,
 }
 # Cases run only when named (tests/vcan/run CASE).
 OPTIONAL = {"long_drive": case_long_drive}
@@ -341,7 +383,11 @@ def check_case(name, d, data):
             check_replay_to_bus(name, d)
             return
         t = read_log(d)
-        report, cycles, frames = common(name, d, t)
+        if name == "toyota_two_buses":
+            actuator = cantools.database.load_file(os.path.join(data, "toyota", "felbrake_actuator.dbc"))
+            report, cycles, frames = common(name, d, t, 0x2F0, actuator)
+        else:
+            report, cycles, frames = common(name, d, t)
         (ASSERTIONS.get(name) or OPTIONAL[name])(name, d, data, t, report, cycles, frames)
     except Exception as e:  # a missing file or a malformed log is a failure, with its cause
         check(False, f"{name}: {type(e).__name__}: {e}")

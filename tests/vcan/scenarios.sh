@@ -10,7 +10,7 @@ OUT=$1
 DATA=$2
 shift 2
 IFACE=${IFACE:-vcan0}
-CASES=${*:-step2_learned mass_plus200 wheel_speed_loss bad_checksum iface_bounce replay_to_bus}
+CASES=${*:-step2_learned mass_plus200 wheel_speed_loss bad_checksum iface_bounce toyota_two_buses replay_to_bus}
 
 say() { echo "[vcan] $*"; }
 
@@ -28,14 +28,15 @@ vcan_up() {
     ip link set "$IFACE" up
 }
 
-# start_felbrake DIR SCENARIO: felbrake on $IFACE with the scenario's
-# controller settings (a built-in name: its file, copied to $DATA by
-# tests/vcan/run; or a file) and the weights learned in the lockstep runs.
+# start_felbrake DIR SCENARIO [CONFIG]: felbrake on $IFACE with the
+# scenario's controller settings (a built-in name: its file, copied to $DATA
+# by tests/vcan/run; or a file) and the weights learned in the lockstep
+# runs; CONFIG another configuration in $DATA.
 start_felbrake() {
     cp "$DATA/step1.json" "$1/weights.json"
     sc=$2
     case $sc in */*) ;; *) sc=$DATA/$sc.toml ;; esac
-    felbrake run --config "$DATA/felbrake.toml" --interface "$IFACE" --controller-from "$sc" \
+    felbrake run --config "$DATA/${3:-felbrake.toml}" --interface "$IFACE" --controller-from "$sc" \
         --weights "$1/weights.json" --log-dir "$1/log" --log-prefix felbrake \
         --report-json "$1/report.json" >"$1/felbrake.out" 2>"$1/felbrake.err" &
     FB=$!
@@ -46,7 +47,7 @@ start_felbrake() {
 }
 
 start_candump() {
-    (cd "$1" && exec candump -l -D "$IFACE") &
+    (cd "$1" && exec candump -l -D "$IFACE" ${2:-}) &
     CD=$!
     sleep 0.2
 }
@@ -76,8 +77,20 @@ run_case() {
     mkdir -p "$d/log"
     vcan_up || { say "cannot create $IFACE"; return 1; }
     say "case $name"
-    start_candump "$d"
+    if [ "$name" = toyota_two_buses ]; then
+        IFACE=vcan1 vcan_up || { say "cannot create vcan1"; return 1; }
+        start_candump "$d" vcan1
+    else
+        start_candump "$d"
+    fi
     case $name in
+    toyota_two_buses)
+        start_felbrake "$d" "$DATA/toyota_busy.toml" felbrake-toyota.toml
+        $VPLANT --profile "$DATA/toyota/profile.toml" --iface pt="$IFACE" --iface radar=vcan1 \
+            --scenario "$DATA/toyota_busy.toml" --truth "$d/truth.csv" --summary-json "$d/plant.json" \
+            >"$d/vplant.out" 2>"$d/vplant.err"
+        echo $? >"$d/vplant.rc"
+        ;;
     step2_learned)
         start_felbrake "$d" step2
         plant "$d" step2

@@ -6,8 +6,10 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
+use std::sync::Arc;
+
+use can_defs::profile::Vehicle;
 use can_defs::socket::{from_socketcan, to_socketcan};
-use can_defs::{BrakeCmd, Message as _};
 use clap::Parser;
 use serde::Serialize;
 use tokio::signal::unix::{SignalKind, signal};
@@ -24,13 +26,24 @@ use vplant::{Scenario, Truth, VehicleEcu};
 /// the last one is held for `ecu.cmd_hold_ms`, then the brake releases).
 /// Ends when the car has been at rest for `end.after_stop_s` after it braked,
 /// at `end.max_s`, or on SIGINT/SIGTERM, and prints a summary.
+///
+/// With --profile the car is that vehicle profile's instead: its messages
+/// on its buses (a Toyota's wheel speeds and driver's controls on its
+/// powertrain bus, its radar's 16 track slots on the radar bus), the
+/// scenario's [radar] scene in the track slots.
 #[derive(Parser, Debug)]
 #[command(name = "vplant", version)]
 struct Args {
     /// CAN interface, e.g. vcan0 (create one with `ip link add dev vcan0
-    /// type vcan && ip link set vcan0 up`).
-    #[arg(long)]
-    iface: String,
+    /// type vcan && ip link set vcan0 up`); for a profile's several buses
+    /// one per bus as BUS=IFACE (`--iface pt=vcan0 --iface radar=vcan1`),
+    /// the profile's own interface for a bus not named.
+    #[arg(long, required = true)]
+    iface: Vec<String>,
+    /// A vehicle profile (profile.toml, its DBC files beside it); default
+    /// felbrake's own message set.
+    #[arg(long, value_name = "PROFILE")]
+    profile: Option<PathBuf>,
     /// A built-in scenario (step1, step2, gen_20kph_0.2g, gen_30kph_0.15g,
     /// mass_plus200, downgrade3) or a scenario TOML file.
     #[arg(long, default_value = "step2")]
@@ -96,17 +109,72 @@ fn monotonic_ns() -> u64 {
     })
 }
 
+/// Each bus of the profile and its interface, from `--iface`.
+fn interfaces(profile: &Vehicle, given: &[String]) -> Result<Vec<String>> {
+    if let [one] = given
+        && !one.contains('=')
+    {
+        if profile.buses.len() != 1 {
+            anyhow::bail!(
+                "the profile has {} buses ({}): name each as --iface BUS=IFACE",
+                profile.buses.len(),
+                profile
+                    .buses
+                    .iter()
+                    .map(|b| b.name.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+        }
+        return Ok(vec![one.clone()]);
+    }
+    let mut named = std::collections::BTreeMap::new();
+    for g in given {
+        let (bus, iface) = g.split_once('=').with_context(|| {
+            format!("--iface {g}: give BUS=IFACE for a profile's several buses")
+        })?;
+        if profile.bus_index(bus).is_none() {
+            anyhow::bail!("--iface {g}: the profile has no bus {bus:?}");
+        }
+        named.insert(bus.to_string(), iface.to_string());
+    }
+    Ok(profile
+        .buses
+        .iter()
+        .map(|b| {
+            named
+                .get(&b.name)
+                .cloned()
+                .unwrap_or_else(|| b.interface.clone())
+        })
+        .collect())
+}
+
+fn open(iface: &str) -> Result<socketcan::tokio::CanSocket> {
+    socketcan::tokio::CanSocket::open(iface).with_context(|| {
+        format!(
+            "opening CAN interface {iface}: does it exist and is it up? (`ip link add dev {iface} type vcan; ip link set {iface} up`)"
+        )
+    })
+}
+
 #[tokio::main(flavor = "current_thread")]
 async fn main() -> Result<()> {
     let args = Args::parse();
     let sc = load_scenario(&args.scenario)?;
-    let sock = socketcan::tokio::CanSocket::open(&args.iface).with_context(|| {
-        format!(
-            "opening CAN interface {}: does it exist and is it up? (`ip link add dev {0} type vcan; ip link set {0} up`)",
-            args.iface
-        )
-    })?;
-    let mut ecu = VehicleEcu::new(&sc);
+    let profile = match &args.profile {
+        Some(p) => Arc::new(Vehicle::load(p).with_context(|| p.display().to_string())?),
+        None => Vehicle::felbrake(),
+    };
+    let ifaces = interfaces(&profile, &args.iface)?;
+    let socks = ifaces.iter().map(|i| open(i)).collect::<Result<Vec<_>>>()?;
+    // The brake command comes on the actuator's bus.
+    let cmd_bus = usize::from(profile.output.bus);
+    let cmd_id = profile.output.cmd.id;
+    let sock = socks
+        .get(cmd_bus)
+        .context("the profile's actuator bus has no interface")?;
+    let mut ecu = VehicleEcu::on(&sc, &profile);
     let mut metrics = MotionMetrics::new(ecu.step_ns());
     // The ground truth streams to its file (memory stays at the buffer's
     // 64 KiB however long the run); created now, so that a bad path fails
@@ -134,7 +202,18 @@ async fn main() -> Result<()> {
     let start = Instant::now();
     let t0_monotonic_ns = monotonic_ns();
     let max_ns = (sc.end.max_s * 1e9) as u64;
-    eprintln!("vplant: scenario {} on {}", sc.name, args.iface);
+    eprintln!(
+        "vplant: scenario {} as {} on {}",
+        sc.name,
+        profile.name,
+        profile
+            .buses
+            .iter()
+            .zip(&ifaces)
+            .map(|(b, i)| format!("{}={i}", b.name))
+            .collect::<Vec<_>>()
+            .join(",")
+    );
     loop {
         tokio::select! {
             _ = tick.tick() => {
@@ -163,7 +242,8 @@ async fn main() -> Result<()> {
                 }
                 for f in outbox.drain(..) {
                     let Some(cf) = to_socketcan(&f) else { continue };
-                    match sock.write_frame(cf).await {
+                    let Some(out) = socks.get(usize::from(f.bus)) else { continue };
+                    match out.write_frame(cf).await {
                         Ok(()) => sent += 1,
                         Err(e) => {
                             send_errors += 1;
@@ -180,8 +260,9 @@ async fn main() -> Result<()> {
             }
             r = sock.read_frame() => match r {
                 Ok(cf) => {
-                    if let Some(f) = from_socketcan(&cf, ecu.t_ns()).filter(|f| f.id == BrakeCmd::ID) {
-                        ecu.on_frame(&f);
+                    if let Some(f) = from_socketcan(&cf, ecu.t_ns()).filter(|f| f.id == cmd_id) {
+                        // The bus it came on: the actuator's.
+                        ecu.on_frame(&f.on_bus(profile.output.bus));
                     }
                 }
                 Err(e) => {
