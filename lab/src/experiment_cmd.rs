@@ -1,4 +1,4 @@
-//! `felbrake-lab experiment paper|sweep`: the command line around
+//! `felbrake-lab experiment paper|sweep|faults|radar|weights`: the command line around
 //! [`felbrake_lab::experiment`].
 
 use std::path::PathBuf;
@@ -42,6 +42,25 @@ pub enum ExperimentCmd {
         /// Where to write them.
         #[arg(long)]
         out: PathBuf,
+    },
+    /// The lead among a radar's tracks: step 2 on a vehicle profile whose
+    /// lead is its radar's track slots (the Toyota's by default) in drawn
+    /// scenes of next-lane cars, parked cars, ghosts, slot changes and
+    /// cut-ins, on all cores with a progress bar; collisions, stops moved by
+    /// cars not in the path, and how soon a cut-in becomes the lead.
+    Radar {
+        /// Output directory.
+        #[arg(long, default_value = "experiment-radar")]
+        out: PathBuf,
+        /// Scenes to draw.
+        #[arg(long, default_value_t = 240)]
+        scenes: usize,
+        /// Seed of the draws.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// The vehicle profile (its lead must be radar tracks).
+        #[arg(long, default_value = "profiles/toyota-rav4-2018/profile.toml")]
+        profile: PathBuf,
     },
     /// FEL against the baselines over random cars, roads and leads (grade,
     /// mass, pad and tyre friction, speed, A_max, clutch or torque held, a
@@ -96,6 +115,45 @@ pub fn run(cmd: &ExperimentCmd) -> Result<()> {
             let inputs = experiment::faults::bad_inputs(w1);
             experiment::faults::write(&rows, &inputs, out, &command_line())
                 .with_context(|| format!("writing {}", out.display()))?;
+            eprintln!("report: {}", out.join("REPORT.md").display());
+        }
+        ExperimentCmd::Radar {
+            out,
+            scenes,
+            seed,
+            profile,
+        } => {
+            let vehicle = std::sync::Arc::new(
+                can_defs::profile::Vehicle::load(profile)
+                    .with_context(|| profile.display().to_string())?,
+            );
+            anyhow::ensure!(
+                vehicle.tracks.is_some(),
+                "{}: its lead is one object, not radar tracks: nothing to choose among",
+                profile.display()
+            );
+            let w = experiment::shipped_weights()?;
+            let pts = experiment::radar::scenes(*scenes, *seed);
+            let bar = ProgressBar::new(pts.len() as u64);
+            bar.set_style(
+                ProgressStyle::with_template("{bar:40} {pos}/{len} scenes, {per_sec}, {eta} left")
+                    .unwrap_or_else(|_| ProgressStyle::default_bar()),
+            );
+            let base = vplant::Scenario::builtin("step2")?;
+            let results = experiment::radar::study(&base, &pts, w, &vehicle, || bar.inc(1));
+            bar.finish();
+            let st = experiment::radar::write(&results, &vehicle.name, out, &command_line())
+                .with_context(|| format!("writing {}", out.display()))?;
+            eprintln!(
+                "  {} scenes ({} cut-ins): collisions {}, false stops {}, distractor cycles {}, cut-in chosen p95 {:.0} ms, |stop error| p95 {:.3} m",
+                st.scenes,
+                st.cut_ins,
+                st.collisions,
+                st.false_stops,
+                st.distractor_cycles,
+                st.cut_in_selected_ms.1,
+                st.stop_error_abs_m.1
+            );
             eprintln!("report: {}", out.join("REPORT.md").display());
         }
         ExperimentCmd::Weights { out } => {

@@ -662,3 +662,36 @@ fn a_lead_s_stop_point_creeping_closer_is_re_planned_not_chased() {
         assert!(*j < 0.8 * j_chased, "{j:.2} against {j_chased:.2} chased");
     }
 }
+
+/// The lead-selection study's targets on the first 40 of the committed
+/// 240 scenes (seed 1): nothing in the path hit, no stop moved by a car
+/// outside it, no cycle whose lead was a distractor, a cut-in the lead
+/// within 300 ms (p95).
+#[test]
+fn the_lead_among_the_radar_s_tracks_is_the_one_in_the_path() {
+    use felbrake_lab::experiment::radar;
+    let profile = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../profiles/toyota-rav4-2018/profile.toml");
+    let vehicle = std::sync::Arc::new(can_defs::profile::Vehicle::load(&profile).unwrap());
+    let pts = radar::scenes(40, 1);
+    let base = vplant::Scenario::builtin("step2").unwrap();
+    let w = experiment::shipped_weights().unwrap();
+    let res = radar::study(&base, &pts, w, &vehicle, || {});
+    let st = radar::stats(&res);
+    assert!(st.cut_ins >= 15, "{st:?}");
+    assert_eq!(
+        (
+            st.collisions,
+            st.false_stops,
+            st.distractor_cycles,
+            st.not_stopped
+        ),
+        (0, 0, 0, 0),
+        "{st:?}"
+    );
+    assert!(
+        st.cut_in_selected_ms.1 <= radar::CUT_IN_P95_LIMIT_MS,
+        "{st:?}"
+    );
+    assert!(st.stop_error_abs_m.1 < 0.1, "{st:?}");
+}

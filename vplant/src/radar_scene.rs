@@ -43,6 +43,11 @@ pub struct RadarObject {
     pub stop_lat_m: f64,
     /// The radar's score for it (a ghost scores low).
     pub score: f64,
+    /// When it starts braking to a stop, s (a car that cut in stops
+    /// behind the lead too).
+    pub brake_at_s: f64,
+    /// How hard it brakes, m/s^2.
+    pub decel_mps2: f64,
     /// Reported from this time, s.
     pub from_s: f64,
     /// Until this time, s.
@@ -60,6 +65,8 @@ impl Default for RadarObject {
             move_at_s: 0.0,
             stop_lat_m: 0.0,
             score: 80.0,
+            brake_at_s: f64::INFINITY,
+            decel_mps2: 0.0,
             from_s: 0.0,
             until_s: f64::INFINITY,
         }
@@ -67,10 +74,19 @@ impl Default for RadarObject {
 }
 
 impl RadarObject {
-    /// Its position at `t_s`: distance along the road from our start and
-    /// lateral offset.
-    fn at(&self, t_s: f64) -> (f64, f64) {
-        let x = self.dist_m + self.v_kph / 3.6 * t_s;
+    /// Its position at `t_s`: distance along the road from our front
+    /// bumper's start, lateral offset, and speed along the road (m/s).
+    pub fn at(&self, t_s: f64) -> (f64, f64, f64) {
+        let v0 = self.v_kph / 3.6;
+        let (x, v) = if t_s <= self.brake_at_s || self.decel_mps2 <= 0.0 {
+            (self.dist_m + v0 * t_s, v0)
+        } else {
+            let tb = (t_s - self.brake_at_s).min(v0 / self.decel_mps2);
+            (
+                self.dist_m + v0 * self.brake_at_s + v0 * tb - 0.5 * self.decel_mps2 * tb * tb,
+                v0 - self.decel_mps2 * tb,
+            )
+        };
         let moving_s = (t_s - self.move_at_s).max(0.0);
         let lat = if self.lat_mps == 0.0 {
             self.lat_m
@@ -80,7 +96,7 @@ impl RadarObject {
             let travel = (self.stop_lat_m - self.lat_m).abs();
             self.lat_m + toward * moved.min(travel)
         };
-        (x, lat)
+        (x, lat, v)
     }
 }
 
@@ -163,7 +179,7 @@ impl RadarScene {
             if t_s < o.from_s || t_s >= o.until_s {
                 continue;
             }
-            let (x, lat) = o.at(t_s);
+            let (x, lat, v) = o.at(t_s);
             let dist_m = x - x_m;
             if !(0.0..=200.0).contains(&dist_m) {
                 continue;
@@ -174,7 +190,7 @@ impl RadarScene {
                     object: u16::try_from(k + 1).unwrap_or(u16::MAX),
                     dist_m,
                     lat_m: lat,
-                    v_rel_mps: o.v_kph / 3.6 - v_mps,
+                    v_rel_mps: v - v_mps,
                     score: o.score,
                 },
             );
@@ -210,11 +226,17 @@ impl RadarScene {
                 o.move_at_s,
                 o.stop_lat_m,
                 o.score,
+                o.decel_mps2,
                 o.from_s,
             ]
             .iter()
             .all(|v| v.is_finite());
-            if !slot_ok(o.slot) || !finite || o.until_s.is_nan() {
+            if !slot_ok(o.slot)
+                || !finite
+                || o.until_s.is_nan()
+                || o.brake_at_s.is_nan()
+                || o.decel_mps2 < 0.0
+            {
                 return Err((
                     format!("radar.objects[{k}]"),
                     format!("{o:?}"),

@@ -9,10 +9,14 @@
 //!   tuned once on the nominal car (step 2) and then left alone;
 //! - [`sweep`]: grade, added mass, pad friction, initial speed and A_max
 //!   drawn at random (seeded), all cores, every law on every car;
+//! - [`radar`]: the lead among a radar's tracks over drawn scenes (next
+//!   lanes, parked cars, ghosts, slot changes, cut-ins) on a real car's
+//!   vehicle profile;
 //! - [`report`] writes `summary.json` and `REPORT.md`, [`plot`] the figures.
 
 pub mod faults;
 pub mod plot;
+pub mod radar;
 pub mod report;
 
 use controller::plan::Shape;
