@@ -59,13 +59,21 @@ impl Car {
 pub enum VehicleError {
     /// The profile or one of its DBC files is wrong (each place named).
     #[error("vehicle.profile: {0}")]
-    Profile(#[from] ProfileError),
+    Profile(ProfileError),
     /// The profile and the configuration disagree.
     #[error("{}", .0.join("; "))]
     Mismatch(Vec<String>),
     /// A log's profile cannot be read back.
     #[error("the log's vehicle profile: {0}")]
     Logged(String),
+}
+
+// By hand rather than `#[from]`, so that the profile's error is this one's
+// message and not also its source (printed twice in a chain otherwise).
+impl From<ProfileError> for VehicleError {
+    fn from(e: ProfileError) -> Self {
+        Self::Profile(e)
+    }
 }
 
 /// What the configuration asks a profile's signals to carry.

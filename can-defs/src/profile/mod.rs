@@ -59,8 +59,26 @@ pub enum ProfileError {
     Dbc(#[from] DbcError),
     /// Names that are not in the DBC, units that do not convert, signals
     /// too narrow, identifiers used twice: every one, with its place.
-    #[error("{}", .0.iter().map(ToString::to_string).collect::<Vec<_>>().join("; "))]
+    #[error("{}", describe(.0))]
     Invalid(Vec<Problem>),
+}
+
+/// Every problem, in order, joined by "; ": several at one place (the same
+/// line checked for each of a radar's track slots) as the first and a
+/// count.
+fn describe(problems: &[Problem]) -> String {
+    let mut out: Vec<String> = Vec::new();
+    let mut k = 0;
+    while k < problems.len() {
+        let at = &problems[k].at;
+        let n = problems[k..].iter().take_while(|p| &p.at == at).count();
+        out.push(match n {
+            1 => problems[k].to_string(),
+            _ => format!("{} (and {} more like it there)", problems[k], n - 1),
+        });
+        k += n;
+    }
+    out.join("; ")
 }
 
 /// One problem of a profile, where it is.
