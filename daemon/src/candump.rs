@@ -273,6 +273,9 @@ pub enum ConvertError {
     /// The MCAP input.
     #[error(transparent)]
     Log(#[from] crate::logread::LogReadError),
+    /// A frame on an interface the conversion cannot file under a bus.
+    #[error("{0}")]
+    Buses(String),
 }
 
 /// How far back in log time a frame may come after a later one and still
@@ -379,11 +382,49 @@ pub fn is_buslog_library(library: &str) -> bool {
 /// The metadata record that marks an MCAP file as a bus log.
 pub const BUSLOG_METADATA: &str = "felbrake.buslog";
 
+/// Which bus each interface of a candump log is, and which frames are
+/// felbrake's own.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum BusMap {
+    /// felbrake's own message set on one bus: BRAKE_CMD and
+    /// BRAKE_CTRL_STATUS are felbrake's; a second interface is refused
+    /// (the same identifier may be other messages there).
+    Single,
+    /// A vehicle profile's buses: each interface its bus, felbrake's own
+    /// frames its command and status on the actuator's bus.
+    Car {
+        /// The interface of each bus, in the profile's order.
+        interfaces: Vec<String>,
+        /// (bus, identifier) of the command and of the status.
+        own: [(u8, u32); 2],
+        /// `pt=can0,radar=can1`, for messages.
+        describe: String,
+    },
+}
+
+impl BusMap {
+    /// The map of `car`'s buses (felbrake's own message set: one bus).
+    pub fn of(car: &crate::vehicle::Car) -> Self {
+        let v = &car.vehicle;
+        if std::sync::Arc::ptr_eq(v, &can_defs::profile::Vehicle::felbrake()) {
+            return Self::Single;
+        }
+        let bus = v.output.bus;
+        Self::Car {
+            interfaces: car.interfaces.clone(),
+            own: [(bus, v.output.cmd.id), (bus, v.output.status.id)],
+            describe: car.describe(),
+        }
+    }
+}
+
 /// Writes an MCAP bus log frame by frame: felbrake's own frames
-/// (BRAKE_CMD, BRAKE_CTRL_STATUS) on `/can/tx`, all others on `/can/rx`
-/// with the status `unchecked`; the timestamps as they are. The metadata
+/// (BRAKE_CMD, BRAKE_CTRL_STATUS, on the actuator's bus for a vehicle
+/// profile) on `/can/tx`, all others on `/can/rx` with the status
+/// `unchecked` and their bus; the timestamps as they are. The metadata
 /// record that marks it as a bus log, with the interfaces seen, comes last.
 pub struct BusLogWriter {
+    map: BusMap,
     w: mcap::Writer<BufWriter<std::fs::File>>,
     rx: u16,
     tx: u16,
@@ -401,8 +442,14 @@ impl std::fmt::Debug for BusLogWriter {
 }
 
 impl BusLogWriter {
-    /// A new bus log at `path`, converted from `source`.
+    /// A new bus log at `path`, converted from `source`, of felbrake's own
+    /// message set on one bus.
     pub fn create(path: &Path, source: &str) -> Result<Self, ConvertError> {
+        Self::create_for(path, source, BusMap::Single)
+    }
+
+    /// A new bus log at `path`, its frames filed by `map`.
+    pub fn create_for(path: &Path, source: &str, map: BusMap) -> Result<Self, ConvertError> {
         let file = std::fs::File::create(path)?;
         let mut w = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
@@ -415,6 +462,7 @@ impl BusLogWriter {
         let rx = w.add_channel(schema, topic::CAN_RX, "json", &none)?;
         let tx = w.add_channel(schema, topic::CAN_TX, "json", &none)?;
         Ok(Self {
+            map,
             w,
             rx,
             tx,
@@ -426,14 +474,45 @@ impl BusLogWriter {
 
     /// Appends a frame.
     pub fn write(&mut self, bf: &BusFrame) -> Result<(), ConvertError> {
+        let id = bf.frame.id;
+        let (bus, own) = match &self.map {
+            BusMap::Single => {
+                if let Some(first) = self.ifaces.first()
+                    && *first != bf.iface
+                {
+                    return Err(ConvertError::Buses(format!(
+                        "frames on {first} and on {}: a log of several buses converts with the car's \
+                         configuration (--config), which says which bus each interface is",
+                        bf.iface
+                    )));
+                }
+                (0, id == BrakeCmd::ID || id == BrakeCtrlStatus::ID)
+            }
+            BusMap::Car {
+                interfaces,
+                own,
+                describe,
+            } => {
+                let k = interfaces
+                    .iter()
+                    .position(|i| *i == bf.iface)
+                    .and_then(|k| u8::try_from(k).ok())
+                    .ok_or_else(|| {
+                        ConvertError::Buses(format!(
+                            "a frame on {}, which is none of the car's buses ({describe})",
+                            bf.iface
+                        ))
+                    })?;
+                (k, own.contains(&(k, id)))
+            }
+        };
         if !self.ifaces.contains(&bf.iface) {
             self.ifaces.insert(bf.iface.clone());
         }
-        let own = bf.frame.id == BrakeCmd::ID || bf.frame.id == BrakeCtrlStatus::ID;
         let j = FrameJson {
             t_mono_ns: bf.t_ns,
             id: bf.frame.id,
-            bus: bf.frame.bus,
+            bus,
             data: bf.frame.payload().to_vec(),
             status: if own { "sent" } else { "unchecked" }.into(),
         };
@@ -484,9 +563,10 @@ pub fn candump_to_mcap<R: std::io::BufRead>(
     skip_foreign: bool,
     source: &str,
     path: &Path,
+    map: BusMap,
 ) -> Result<(u64, Skipped), ConvertError> {
     let mut r = CandumpReader::new(input, skip_foreign);
-    let mut w = BusLogWriter::create(path, source)?;
+    let mut w = BusLogWriter::create_for(path, source, map)?;
     let result = (|| {
         let mut n = 0u64;
         while let Some(f) = r.next_frame()? {
@@ -593,10 +673,11 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let out = dir.path().join("bus.mcap");
         let text = "(1.0) vcan0 1A0#00\n(1.1) vcan0 1A0##F00\n";
-        let e = candump_to_mcap(text.as_bytes(), false, "t", &out).unwrap_err();
+        let e = candump_to_mcap(text.as_bytes(), false, "t", &out, BusMap::Single).unwrap_err();
         assert!(e.to_string().contains("line 2"), "{e}");
         assert!(!out.exists());
-        let (n, skipped) = candump_to_mcap(text.as_bytes(), true, "t", &out).unwrap();
+        let (n, skipped) =
+            candump_to_mcap(text.as_bytes(), true, "t", &out, BusMap::Single).unwrap();
         assert_eq!((n, skipped.fd), (1, 1));
         let log = LogFile::read_path(&out).unwrap();
         assert!(log.truncated.is_none());

@@ -52,8 +52,11 @@ pub struct ReplayArgs {
     pub out: Option<PathBuf>,
     /// Instead of replaying through the controller, play the logged received
     /// frames onto this CAN interface at their logged timing (like
-    /// canplayer), for another felbrake or a tool on the bus.
-    #[arg(long, value_name = "IFACE", conflicts_with_all = ["config", "weights", "learning", "out"])]
+    /// canplayer), for another felbrake or a tool on the bus. A log of a
+    /// vehicle profile's several buses plays each bus onto its own: give
+    /// them in the profile's order, comma-separated (`vcan0,vcan1`; the
+    /// log's `felbrake.profile` metadata names the buses).
+    #[arg(long, value_name = "IFACE[,IFACE...]", conflicts_with_all = ["config", "weights", "learning", "out"])]
     pub to_bus: Option<String>,
     /// Print the result as JSON.
     #[arg(long)]
@@ -72,6 +75,13 @@ pub struct ConvertArgs {
     /// profile's several buses names each bus's interface as logged).
     #[arg(long, default_value = "can0")]
     pub iface: String,
+    /// The car's configuration (its `[vehicle] profile` and
+    /// `[can.interfaces]`): which bus each interface of a candump log is,
+    /// and which frames are felbrake's own. Needed for a log of several
+    /// buses; without it a candump log is felbrake's own message set on
+    /// one interface.
+    #[arg(long, short, value_name = "FILE")]
+    pub config: Option<PathBuf>,
     /// Leave out the frames of a candump log that felbrake's bus log cannot
     /// keep (CAN FD, remote, extended frames with an ID of 0x7FF or less),
     /// and say how many, instead of refusing the log at the first one.
@@ -99,11 +109,16 @@ pub fn convert(a: &ConvertArgs) -> Result<()> {
         (false, true) => {
             let input = std::fs::File::open(&a.input)
                 .with_context(|| format!("reading {}", a.input.display()))?;
+            let map = match &a.config {
+                Some(p) => candump::BusMap::of(&felbrake::vehicle::load(&Config::load(p)?)?),
+                None => candump::BusMap::Single,
+            };
             let (frames, skipped) = candump::candump_to_mcap(
                 std::io::BufReader::with_capacity(64 * 1024, input),
                 a.skip_foreign,
                 &a.input.display().to_string(),
                 &a.output,
+                map,
             )
             .with_context(|| a.input.display().to_string())?;
             if skipped.total() > 0 {
@@ -536,11 +551,16 @@ fn to_bus(paths: &[PathBuf], iface: &str) -> Result<()> {
                 .with_context(|| p.display().to_string())
         })
         .collect::<Result<Vec<_>>>()?;
-    let sock = CanSocket::open(iface).with_context(|| {
-        format!(
-            "opening CAN interface {iface} (does it exist and is it up? `ip link show {iface}`)"
-        )
-    })?;
+    let socks = iface
+        .split(',')
+        .map(|i| {
+            CanSocket::open(i).with_context(|| {
+                format!(
+                    "opening CAN interface {i} (does it exist and is it up? `ip link show {i}`)"
+                )
+            })
+        })
+        .collect::<Result<Vec<_>>>()?;
     let mut clock = MonotonicClock;
     eprintln!("playing the received frames of {} onto {iface}", {
         let names: Vec<_> = paths.iter().map(|p| p.display().to_string()).collect();
@@ -573,6 +593,17 @@ fn to_bus(paths: &[PathBuf], iface: &str) -> Result<()> {
         let Some(cf) = can_defs::socket::to_socketcan(&f) else {
             failed += 1;
             continue;
+        };
+        // One interface takes every bus; several, each bus its own.
+        let sock = match socks.as_slice() {
+            [one] => one,
+            many => match many.get(usize::from(f.bus)) {
+                Some(s) => s,
+                None => {
+                    failed += 1;
+                    continue;
+                }
+            },
         };
         match sock.write_frame(&cf) {
             Ok(()) => sent += 1,

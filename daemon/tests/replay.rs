@@ -468,7 +468,10 @@ fn a_drive_on_a_toyota_s_two_buses_replays_byte_for_byte_without_its_profile_fil
         c.vehicle.profile = Some(copy.join("profile.toml"));
         c.can.interfaces.insert("radar".into(), "vcan1".into());
     });
-    std::fs::remove_dir_all(&copy).unwrap();
+    // The profile moves away (the log carries it); a configuration naming
+    // it where it now is serves the candump round trip below.
+    let moved = dir.path().join("car");
+    std::fs::rename(&copy, &moved).unwrap();
     replays_exactly(&logs, 120);
 
     let f = LogFile::read_path(&logs[0]).unwrap();
@@ -505,5 +508,84 @@ fn a_drive_on_a_toyota_s_two_buses_replays_byte_for_byte_without_its_profile_fil
     assert!(
         text.lines().any(|l| l.contains(" can0 0AA#")),
         "WHEEL_SPEEDS (0xAA) on can0"
+    );
+
+    // And back: a candump log of two buses needs the car's configuration,
+    // which files each interface under its bus. TRACK_B_0 is 0x220 on the
+    // radar bus, felbrake's own BRAKE_CMD on its own message set: here it
+    // is the car's, received.
+    let felbrake = |args: &[&std::ffi::OsStr]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_felbrake"))
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    let bus = dir.path().join("bus.mcap");
+    let o = felbrake(&["convert".as_ref(), out.as_os_str(), bus.as_os_str()]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("--config"), "{err}");
+    assert!(!bus.exists(), "no partial output");
+    let cfg = dir.path().join("car.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "[vehicle]\nprofile = {:?}\n[can.interfaces]\nradar = \"vcan1\"\n",
+            moved.join("profile.toml")
+        ),
+    )
+    .unwrap();
+    let o = felbrake(&[
+        "convert".as_ref(),
+        "--config".as_ref(),
+        cfg.as_os_str(),
+        out.as_os_str(),
+        bus.as_os_str(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let b = LogFile::read_path(&bus).unwrap();
+    let rx: Vec<FrameJson> = b.parsed(topic::CAN_RX).unwrap();
+    let tx: Vec<FrameJson> = b.parsed(topic::CAN_TX).unwrap();
+    assert!(
+        rx.iter().any(|j| (j.bus, j.id) == (1, 0x220)),
+        "TRACK_B_0 received"
+    );
+    assert!(
+        tx.iter()
+            .all(|j| j.bus == 0 && (j.id == 0x2F0 || j.id == 0x2F1)),
+        "felbrake's own"
+    );
+    assert_eq!(tx.len(), 2 * 120, "its command and status every cycle");
+    // The bus log drives the controller on the car it names.
+    let o = felbrake(&[
+        "replay".as_ref(),
+        "--config".as_ref(),
+        cfg.as_os_str(),
+        bus.as_os_str(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let frames: Vec<_> = rx.iter().map(|j| j.frame(j.t_mono_ns).unwrap()).collect();
+    let replayed = Recording::from_bus_frames(
+        &frames,
+        Config::load(&cfg).unwrap(),
+        controller::Network::random(1),
+    )
+    .unwrap();
+    assert!(
+        replayed.cycles.len() >= 119,
+        "{} cycles",
+        replayed.cycles.len()
+    );
+    let mut braking = 0;
+    replay(&replayed, &WhatIf::default(), |c| {
+        braking += usize::from(c.json.state == can_defs::CtrlState::Braking);
+        assert!(
+            c.verdicts
+                .iter()
+                .all(|v| *v == controller::Verdict::Accepted)
+        );
+    });
+    assert!(
+        braking > 50,
+        "{braking} braking cycles from the converted drive"
     );
 }
