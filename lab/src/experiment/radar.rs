@@ -2,8 +2,9 @@
 //! 2's stop on a Toyota's two buses (its radar's 16 track slots), with
 //! cars in the next lanes, cars parked at the roadside, ghosts in the path
 //! that the radar scores low, the lead's track changing slot, and in every
-//! third scene a car that cuts in between us and the lead and stops behind
-//! it. Each scene runs twice: as drawn, and with the lead alone (the clean
+//! second scene a slower car that cuts in between us and the lead and
+//! brakes firmly to a stop short of it (felbrake stops behind a stopped
+//! vehicle; it does not follow a moving one). Each scene runs twice: as drawn, and with the lead alone (the clean
 //! reference of its stop).
 //!
 //! Per scene: a collision with anything in our path, a stop moved by
