@@ -24,7 +24,7 @@ use can_defs::Frame;
 use can_defs::e2e::{RxError, RxKind, RxStats};
 use can_defs::integrity::CounterState;
 use can_defs::profile::{
-    CmdSignals, InputKind, Protection, Role, StatusSignals, TxMessage, Vehicle, WheelSignals,
+    CmdSignals, InputKind, Role, StatusSignals, TxMessage, Vehicle, WheelSignals,
 };
 use serde::{Deserialize, Serialize};
 
@@ -289,29 +289,15 @@ fn wheels_plausible(w: [f64; 4], prev: Option<([f64; 4], u64)>, t_ns: u64) -> bo
     (mean(w) - mean(p)).abs() <= WHEEL_RATE_KPH_PER_S * dt_s + WHEEL_RATE_MARGIN_KPH
 }
 
-/// A lead object's distance may differ from the one its previous report
-/// predicts (d + v_rel dt) by this much, m: radar noise (a few cm here, a
-/// few dm on a real radar) and the 0.01 m quantum, with margin.
-const LEAD_DIST_TOL_M: f64 = 1.0;
-/// Its relative speed may differ from the previous report's by this much,
-/// m/s, plus `LEAD_REL_ACCEL_MPS2` per second since.
-const LEAD_REL_SPEED_TOL_MPS: f64 = 1.0;
-/// The largest relative acceleration, m/s^2: both cars braking or
-/// accelerating as hard as tyres allow, in opposite senses.
-const LEAD_REL_ACCEL_MPS2: f64 = 2.0 * crate::G_MPS2;
 /// A vehicle ahead reverses at most this fast, m/s: own speed plus the
 /// relative speed below -LEAD_REVERSE_MPS is no vehicle the radar sees.
 const LEAD_REVERSE_MPS: f64 = 3.0;
 
-/// Whether a lead report can follow `prev` (both with an object): the
-/// distance moved at the relative speed, and that speed changed at a
-/// physical rate. A new object (a cut-in) breaks this once.
+/// Whether a lead report can follow `prev` (both with an object), as a
+/// radar track must ([`crate::radar::follows_along`]). A new object (a
+/// cut-in) breaks this once.
 fn lead_continues(m: &LeadReport, prev: &LeadReport, dt_s: f64) -> bool {
-    let v_mean = 0.5 * (m.v_rel_mps + prev.v_rel_mps);
-    let predicted_m = prev.dist_m + v_mean * dt_s;
-    (m.dist_m - predicted_m).abs() <= LEAD_DIST_TOL_M + 0.5 * LEAD_REL_ACCEL_MPS2 * dt_s * dt_s
-        && (m.v_rel_mps - prev.v_rel_mps).abs()
-            <= LEAD_REL_SPEED_TOL_MPS + LEAD_REL_ACCEL_MPS2 * dt_s
+    crate::radar::follows_along((prev.dist_m, prev.v_rel_mps), (m.dist_m, m.v_rel_mps), dt_s)
 }
 
 /// Whether the lead's own speed (own speed plus relative speed) is one a
@@ -722,17 +708,9 @@ fn encode(
     if !fill(&mut bytes) {
         bytes = [0; 8];
     }
-    stamp(&m.protection, m.id, &mut bytes, usize::from(m.len), tx);
+    m.protection
+        .stamp(m.id, &mut bytes, usize::from(m.len), &mut tx.counter);
     Frame::new(m.id, &bytes[..usize::from(m.len).min(8)], now_ns).on_bus(bus)
-}
-
-/// Writes the next counter and the checksum.
-fn stamp(p: &Protection, id: u32, bytes: &mut [u8; 8], len: usize, tx: &mut Sending) {
-    if let Some(c) = p.counter {
-        c.write(bytes, tx.counter);
-        tx.counter = (tx.counter + 1) % c.modulus.max(1);
-    }
-    p.checksum.stamp(id, &mut bytes[..len.min(8)]);
 }
 
 fn brake_cmd(s: &CmdSignals, o: &Outputs, b: &mut [u8; 8]) -> bool {

@@ -34,9 +34,10 @@ use can_defs::profile::{MAX_TRACKS, TrackSelection};
 
 use crate::supervisor::LeadInput;
 
-/// A report may miss its prediction by this much, m: the radar's noise
-/// and the several reflections of one car, with margin (as
-/// [`crate::node`] allows a lead object).
+/// A report may miss the distance its previous one predicts (d + v_rel
+/// dt) by this much, m: radar noise (a few cm in vplant, a few dm on a
+/// real radar), the several reflections of one car and the 0.01 m
+/// quantum, with margin.
 const DIST_TOL_M: f64 = 1.0;
 /// Its relative speed may change by this much, m/s, plus
 /// `REL_ACCEL_MPS2` per second since.
@@ -141,11 +142,22 @@ pub struct Tracks {
 /// Whether `r` at `t_ns` continues `prev`.
 fn continues(prev: &Seen, r: &TrackReport, t_ns: u64) -> bool {
     let dt = t_ns.saturating_sub(prev.t_ns) as f64 * 1e-9;
-    let v_mean = 0.5 * (prev.r.v_rel_mps + r.v_rel_mps);
-    let predicted = prev.r.dist_m + v_mean * dt;
-    (r.dist_m - predicted).abs() <= DIST_TOL_M + 0.5 * REL_ACCEL_MPS2 * dt * dt
-        && (r.v_rel_mps - prev.r.v_rel_mps).abs() <= REL_SPEED_TOL_MPS + REL_ACCEL_MPS2 * dt
-        && (r.lat_m - prev.r.lat_m).abs() <= LATERAL_TOL_M + LATERAL_MPS * dt
+    follows_along(
+        (prev.r.dist_m, prev.r.v_rel_mps),
+        (r.dist_m, r.v_rel_mps),
+        dt,
+    ) && (r.lat_m - prev.r.lat_m).abs() <= LATERAL_TOL_M + LATERAL_MPS * dt
+}
+
+/// Whether a report (distance m, relative speed m/s) can follow `prev`,
+/// `dt_s` later, along the road: the distance moved at the mean relative
+/// speed, and that speed changed at a physical rate. A track and a lead
+/// object ([`crate::node`]) are held to the same.
+pub(crate) fn follows_along(prev: (f64, f64), now: (f64, f64), dt_s: f64) -> bool {
+    let v_mean = 0.5 * (now.1 + prev.1);
+    let predicted_m = prev.0 + v_mean * dt_s;
+    (now.0 - predicted_m).abs() <= DIST_TOL_M + 0.5 * REL_ACCEL_MPS2 * dt_s * dt_s
+        && (now.1 - prev.1).abs() <= REL_SPEED_TOL_MPS + REL_ACCEL_MPS2 * dt_s
 }
 
 impl Tracks {

@@ -241,16 +241,6 @@ impl MultiBus {
             actuator: usize::from(actuator),
         }
     }
-
-    /// Each bus's own fault, in order.
-    pub fn faults(&self) -> impl Iterator<Item = Option<FaultCode>> + '_ {
-        self.buses.iter().map(CanBus::fault)
-    }
-
-    /// Frames that could not be sent, over all buses.
-    pub fn send_errors(&self) -> u64 {
-        self.buses.iter().map(|b| b.send_errors).sum()
-    }
 }
 
 impl CanBus for MultiBus {

@@ -13,7 +13,7 @@ use std::sync::Arc;
 use can_defs::Frame;
 use can_defs::e2e::{RxError, RxStats};
 use can_defs::integrity::CounterState;
-use can_defs::profile::{Flag, MAX_TRACKS, Protection, Role, Sig, Vehicle, WheelSignals};
+use can_defs::profile::{Flag, MAX_TRACKS, Role, Sig, Vehicle, WheelSignals};
 
 use crate::radar_scene::TrackNow;
 use crate::scenario::DriverEvent;
@@ -104,12 +104,6 @@ impl ProfiledCar {
         }
     }
 
-    /// Whether the lead is one object (the car's own radar ECU picks it) or
-    /// the radar's tracks.
-    pub fn has_tracks(&self) -> bool {
-        self.vehicle.tracks.is_some()
-    }
-
     /// The messages due at `now_ns`, each to `send`; `dropped(id)` leaves a
     /// message out (a sensor's dropout).
     pub fn send_due(
@@ -192,13 +186,8 @@ impl ProfiledCar {
                 }
             }
             let len = usize::from(i.len).min(8);
-            protect(
-                &i.protection,
-                i.id,
-                &mut bytes,
-                len,
-                &mut self.tx[k].counter,
-            );
+            i.protection
+                .stamp(i.id, &mut bytes, len, &mut self.tx[k].counter);
             send(Frame::new(i.id, &bytes[..len], now_ns).on_bus(i.bus));
         }
     }
@@ -257,15 +246,6 @@ impl ProfiledCar {
             c.resync();
         }
     }
-}
-
-/// Writes the message's next counter and its checksum.
-fn protect(p: &Protection, id: u32, bytes: &mut [u8; 8], len: usize, counter: &mut u16) {
-    if let Some(c) = p.counter {
-        c.write(bytes, *counter);
-        *counter = (*counter + 1) % c.modulus.max(1);
-    }
-    p.checksum.stamp(id, &mut bytes[..len]);
 }
 
 #[cfg(test)]

@@ -281,6 +281,19 @@ pub struct Protection {
     pub counter: Option<Counter>,
 }
 
+impl Protection {
+    /// Writes `counter` (and advances it, modulo the counter's values) and
+    /// then the checksum over the first `len` bytes: how a sender protects
+    /// a frame of this message.
+    pub fn stamp(&self, id: u32, bytes: &mut [u8; 8], len: usize, counter: &mut u16) {
+        if let Some(c) = self.counter {
+            c.write(bytes, *counter);
+            *counter = (*counter + 1) % c.modulus.max(1);
+        }
+        self.checksum.stamp(id, &mut bytes[..len.min(8)]);
+    }
+}
+
 /// A message felbrake reads, ready to decode.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Input {
