@@ -15,44 +15,14 @@
 use core::marker::PhantomData;
 
 use crate::error::Error;
-use crate::integrity::CounterState;
+use crate::integrity::{CounterError, CounterState};
 use crate::{DLC, Message};
 
 /// Largest valid counter value.
 pub const COUNTER_MAX: u8 = 14;
 const COUNTER_MODULUS: u8 = COUNTER_MAX + 1;
 
-// `i < 256`, so the cast to u8 is exact.
-#[allow(clippy::cast_possible_truncation)]
-const fn crc_table() -> [u8; 256] {
-    let mut table = [0u8; 256];
-    let mut i = 0;
-    while i < 256 {
-        let mut crc = i as u8;
-        let mut bit = 0;
-        while bit < 8 {
-            crc = if crc & 0x80 != 0 {
-                (crc << 1) ^ 0x1D
-            } else {
-                crc << 1
-            };
-            bit += 1;
-        }
-        table[i] = crc;
-        i += 1;
-    }
-    table
-}
-
-static CRC_TABLE: [u8; 256] = crc_table();
-
-/// Feeds `data` into a CRC-8 register with polynomial 0x1D, unreflected.
-pub fn crc8_update(mut crc: u8, data: &[u8]) -> u8 {
-    for &b in data {
-        crc = CRC_TABLE[usize::from(crc ^ b)];
-    }
-    crc
-}
+pub use crate::integrity::crc8_update;
 
 /// The E2E profile 1 checksum of a payload: over the data ID (low byte, then
 /// high byte) and every byte but the checksum byte 0.
@@ -155,6 +125,15 @@ pub enum RxKind {
     /// fault or "not available" flag of the sender's (a wheel speed
     /// sensor's fault bit).
     Faulted,
+}
+
+impl From<CounterError> for RxError {
+    fn from(e: CounterError) -> Self {
+        match e {
+            CounterError::Repeated { counter } => Self::CounterRepeated { counter },
+            CounterError::Jumped { last, counter } => Self::CounterJumped { last, counter },
+        }
+    }
 }
 
 impl RxError {

@@ -10,9 +10,60 @@
 //! typed messages ([`crate::e2e::Receiver`]) and for a profile's messages
 //! decoded from their DBC.
 
-use crate::e2e::{RxError, crc8_update};
 use crate::error::Error;
 use crate::layout::Layout;
+
+// `i < 256`, so the cast to u8 is exact.
+#[allow(clippy::cast_possible_truncation)]
+const fn crc_table() -> [u8; 256] {
+    let mut table = [0u8; 256];
+    let mut i = 0;
+    while i < 256 {
+        let mut crc = i as u8;
+        let mut bit = 0;
+        while bit < 8 {
+            crc = if crc & 0x80 != 0 {
+                (crc << 1) ^ 0x1D
+            } else {
+                crc << 1
+            };
+            bit += 1;
+        }
+        table[i] = crc;
+        i += 1;
+    }
+    table
+}
+
+static CRC_TABLE: [u8; 256] = crc_table();
+
+/// Feeds `data` into a CRC-8 register with polynomial 0x1D, unreflected.
+pub fn crc8_update(mut crc: u8, data: &[u8]) -> u8 {
+    for &b in data {
+        crc = CRC_TABLE[usize::from(crc ^ b)];
+    }
+    crc
+}
+
+/// Why a counter was refused (the receive error of [`crate::e2e::RxError`]
+/// converts from it).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+pub enum CounterError {
+    /// The same counter as the last accepted frame.
+    #[error("counter {counter} repeated")]
+    Repeated {
+        /// The repeated counter.
+        counter: u8,
+    },
+    /// The counter advanced by more than allowed, or is not a valid value.
+    #[error("counter jumped from {last} to {counter}")]
+    Jumped {
+        /// Counter of the last accepted frame.
+        last: u8,
+        /// Counter received.
+        counter: u8,
+    },
+}
 
 /// A checksum scheme.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -156,11 +207,11 @@ impl CounterState {
     /// it was refused. On a jump it resynchronises, as E2E profile 1's
     /// check does, so that one burst of lost frames costs one rejected
     /// frame, not all that follow.
-    pub fn check(&mut self, counter: u16) -> Result<u8, RxError> {
+    pub fn check(&mut self, counter: u16) -> Result<u8, CounterError> {
         let narrow = |v: u16| u8::try_from(v).unwrap_or(u8::MAX);
         let Some(last) = self.last else {
             if counter >= self.modulus {
-                return Err(RxError::CounterJumped {
+                return Err(CounterError::Jumped {
                     last: narrow(counter),
                     counter: narrow(counter),
                 });
@@ -169,20 +220,20 @@ impl CounterState {
             return Ok(0);
         };
         if counter >= self.modulus {
-            return Err(RxError::CounterJumped {
+            return Err(CounterError::Jumped {
                 last: narrow(last),
                 counter: narrow(counter),
             });
         }
         let delta = (counter + self.modulus - last) % self.modulus;
         if delta == 0 {
-            return Err(RxError::CounterRepeated {
+            return Err(CounterError::Repeated {
                 counter: narrow(counter),
             });
         }
         self.last = Some(counter);
         if delta > self.max_delta {
-            return Err(RxError::CounterJumped {
+            return Err(CounterError::Jumped {
                 last: narrow(last),
                 counter: narrow(counter),
             });
@@ -233,11 +284,11 @@ mod tests {
         assert_eq!(c.check(255), Ok(0));
         assert_eq!(c.check(0), Ok(0), "255 wraps to 0");
         assert_eq!(c.check(2), Ok(1));
-        assert!(matches!(c.check(2), Err(RxError::CounterRepeated { .. })));
-        assert!(matches!(c.check(9), Err(RxError::CounterJumped { .. })));
+        assert!(matches!(c.check(2), Err(CounterError::Repeated { .. })));
+        assert!(matches!(c.check(9), Err(CounterError::Jumped { .. })));
         assert_eq!(c.check(10), Ok(0), "resynchronised on the jump");
         let mut e = CounterState::new(2, 15);
-        assert!(matches!(e.check(15), Err(RxError::CounterJumped { .. })));
+        assert!(matches!(e.check(15), Err(CounterError::Jumped { .. })));
         assert_eq!(e.check(14), Ok(0));
         assert_eq!(e.check(0), Ok(0));
     }

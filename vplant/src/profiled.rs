@@ -230,7 +230,7 @@ impl ProfiledCar {
         }
         m.protection.checksum.verify(f.id, f.payload())?;
         match (m.protection.counter, self.rx_cmd.as_mut()) {
-            (Some(c), Some(st)) => st.check(c.read(&f.data)),
+            (Some(c), Some(st)) => Ok(st.check(c.read(&f.data))?),
             _ => Ok(0),
         }
     }
