@@ -16,7 +16,8 @@
 //! - [`vehicle`]: the car's vehicle profile, checked against the configuration;
 //! - [`run`]: all of it together, as `felbrake run` does it.
 #![deny(missing_docs)]
-#![forbid(unsafe_code)]
+// deny, not forbid: one audited FFI call (rt::release_free_heap) allows it.
+#![deny(unsafe_code)]
 
 pub mod bus;
 pub mod candump;

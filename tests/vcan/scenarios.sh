@@ -55,6 +55,8 @@ start_candump() {
 stop_all() {
     d=$1
     if kill -0 "$FB" 2>/dev/null; then echo yes >"$d/felbrake_alive_at_end"; else echo no >"$d/felbrake_alive_at_end"; fi
+    # Where felbrake's memory is, for BENCHMARKS.md's peak-RSS figures.
+    cat "/proc/$FB/smaps" >"$d/felbrake.smaps" 2>/dev/null || true
     kill -TERM "$FB" 2>/dev/null
     wait "$FB"
     echo $? >"$d/felbrake.rc"
