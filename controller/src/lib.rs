@@ -52,6 +52,7 @@ pub mod backlash;
 pub mod brake_model;
 pub mod config;
 pub mod estimate;
+pub mod excite;
 pub mod floor;
 pub mod guard;
 pub mod law;

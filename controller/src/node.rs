@@ -28,6 +28,7 @@ use can_defs::profile::{
 };
 use serde::{Deserialize, Serialize};
 
+use crate::excite::Excitation;
 use crate::radar::{Choice, TrackReport, Tracks};
 use crate::supervisor::{Controller, DriverInputs, Inputs, LeadInput, Outputs};
 
@@ -250,6 +251,8 @@ pub struct ControlNode {
     ignored: u64,
     tx_cmd: Sending,
     tx_status: Sending,
+    /// The identification run, sent in place of the controller's commands.
+    excite: Option<Excitation>,
 }
 
 /// The wheel speeds may differ by this much plus `WHEEL_SPREAD_SHARE` of
@@ -405,8 +408,27 @@ impl ControlNode {
             ignored: 0,
             tx_cmd: Sending { counter: 0 },
             tx_status: Sending { counter: 0 },
+            excite: None,
             vehicle,
         }
+    }
+
+    /// The same node running the identification program
+    /// ([`crate::excite`]) instead of the control law: the controller's
+    /// limits apply; it neither steps nor learns meanwhile.
+    pub fn identifying(mut self) -> Self {
+        let c = self.ctrl.config();
+        self.excite = Some(Excitation::new(
+            c.i_max_a,
+            c.slew_a_per_s,
+            c.accel_override_pct,
+        ));
+        self
+    }
+
+    /// The identification run, if this node runs one.
+    pub fn excitation(&self) -> Option<&Excitation> {
+        self.excite.as_ref()
     }
 
     /// The controller.
@@ -676,7 +698,10 @@ impl ControlNode {
             io_fault,
             rx_rejected: std::mem::take(&mut self.rejected_since_cycle),
         };
-        let outputs = self.ctrl.step(&inputs, dt_s);
+        let outputs = match self.excite.as_mut() {
+            Some(x) => x.step(&inputs, dt_s),
+            None => self.ctrl.step(&inputs, dt_s),
+        };
         let out = &self.vehicle.output;
         let cmd = encode(&out.cmd, out.bus, now_ns, &mut self.tx_cmd, |b| {
             brake_cmd(&out.cmd_signals, &outputs, b)

@@ -141,6 +141,7 @@ fn per_hour(dir: &std::path::Path, compression: &str, cycles: u64) {
     let opts = RunOptions {
         max_cycles: Some(cycles),
         log_prefix: Some("hour".into()),
+        identify: false,
     };
     let bus = BusChoice::in_process(vplant::SimBus::new(&sc, cfg.period_ns()), false);
     let Ok(r) = run(&cfg, &text, bus, &opts, Arc::new(AtomicBool::new(false))) else {

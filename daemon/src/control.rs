@@ -392,7 +392,8 @@ impl LoopState {
     }
 }
 
-/// Runs the loop until `shared.stop` is set or `max_cycles` have run.
+/// Runs the loop until `shared.stop` is set, `max_cycles` have run or the
+/// identification program has ended.
 ///
 /// Each cycle: wake at the deadline, drain the bus, run the node, send,
 /// log what changed, take the cycle's time, log the cycle.
@@ -457,7 +458,9 @@ pub fn run_loop<B: CanBus, C: Clock>(
         if shared.stop.load(Ordering::Acquire) {
             break true;
         }
-        if opts.max_cycles.is_some_and(|m| st.index >= m) {
+        if opts.max_cycles.is_some_and(|m| st.index >= m)
+            || node.excitation().is_some_and(|x| x.done())
+        {
             break false;
         }
         deadline = fin.next_ns;

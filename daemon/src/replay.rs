@@ -79,7 +79,16 @@ pub struct RunHead {
     pub config_toml: String,
     /// The car it ran on: its vehicle profile and interfaces.
     pub car: Car,
+    /// It was an identification run (`felbrake run --identify`): the node
+    /// ran the identification program, not the control law.
+    pub identify: bool,
 }
+
+/// The metadata key (in `felbrake.config`) of an identification run, and
+/// its value.
+pub const MODE_KEY: &str = "mode";
+/// See [`MODE_KEY`].
+pub const MODE_IDENTIFY: &str = "identify";
 
 /// The configuration of a felbrake log, from its writer and metadata (the
 /// weights come later, with the messages).
@@ -87,7 +96,7 @@ fn log_config(
     library: &str,
     meta: Option<&BTreeMap<String, String>>,
     profile: Option<&BTreeMap<String, String>>,
-) -> Result<(Config, String, Car), ReplayError> {
+) -> Result<(Config, String, Car, bool), ReplayError> {
     if !library.starts_with("felbrake") {
         return Err(ReplayError::NotFelbrake(format!(
             "written by {:?}, not felbrake",
@@ -116,7 +125,13 @@ fn log_config(
                 .map_err(|e| ReplayError::Malformed(format!("the logged configuration: {e}")))
         })?;
     let car = vehicle::from_metadata(profile)?;
-    Ok((config, meta.get("toml").cloned().unwrap_or_default(), car))
+    let identify = meta.get(MODE_KEY).is_some_and(|m| m == MODE_IDENTIFY);
+    Ok((
+        config,
+        meta.get("toml").cloned().unwrap_or_default(),
+        car,
+        identify,
+    ))
 }
 
 /// The topics a replay reads.
@@ -309,6 +324,8 @@ pub struct Recording {
     pub config_toml: String,
     /// The car it ran on.
     pub car: Car,
+    /// It was an identification run.
+    pub identify: bool,
 }
 
 impl Recording {
@@ -318,7 +335,7 @@ impl Recording {
         let first = files
             .first()
             .ok_or_else(|| ReplayError::Empty(" (no file)".into()))?;
-        let (config, config_toml, car) = log_config(
+        let (config, config_toml, car, identify) = log_config(
             &first.library,
             first.metadata_of("felbrake.config"),
             first.metadata_of(vehicle::METADATA),
@@ -350,6 +367,7 @@ impl Recording {
             dropped,
             config_toml,
             car,
+            identify,
         })
     }
 
@@ -380,6 +398,7 @@ impl Recording {
             dropped: 0,
             config_toml: String::new(),
             car,
+            identify: false,
         })
     }
 
@@ -521,7 +540,7 @@ impl CycleStream {
         let head = if bus_log {
             bus_head()
         } else {
-            let (config, config_toml, car) = log_config(
+            let (config, config_toml, car, identify) = log_config(
                 &messages.reader.library,
                 messages.reader.metadata_of("felbrake.config"),
                 messages.reader.metadata_of(vehicle::METADATA),
@@ -533,6 +552,7 @@ impl CycleStream {
                 initial: Network::random(0),
                 config_toml,
                 car,
+                identify,
             }
         };
         let mut s = Self {
@@ -694,12 +714,17 @@ impl Replayer {
         }
         let ncfg = w.can_rx.unwrap_or(head.config.can_rx);
         let net = w.weights.unwrap_or(head.initial);
+        let node = ControlNode::on(
+            Controller::with_network(ccfg, net),
+            ncfg,
+            Arc::clone(&head.car.vehicle),
+        );
         Self {
-            node: ControlNode::on(
-                Controller::with_network(ccfg, net),
-                ncfg,
-                Arc::clone(&head.car.vehicle),
-            ),
+            node: if head.identify {
+                node.identifying()
+            } else {
+                node
+            },
             first: None,
         }
     }
@@ -750,6 +775,7 @@ pub fn replay(
         initial: rec.initial,
         config_toml: String::new(),
         car: rec.car.clone(),
+        identify: rec.identify,
     };
     let mut r = Replayer::new(&head, w);
     for lc in &rec.cycles {

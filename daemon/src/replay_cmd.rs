@@ -226,6 +226,7 @@ pub fn run(a: &ReplayArgs) -> Result<()> {
             initial,
             config_toml: String::new(),
             car: bus_car,
+            identify: false,
         }
     })?;
     let bus_log = stream.bus_log;
@@ -427,6 +428,12 @@ impl ReplayWriter {
             .context("--out needs a file name")?;
         let mut meta = BTreeMap::new();
         meta.insert("toml".to_string(), head.config_toml.clone());
+        if head.identify {
+            meta.insert(
+                felbrake::replay::MODE_KEY.to_string(),
+                felbrake::replay::MODE_IDENTIFY.to_string(),
+            );
+        }
         meta.insert(
             "effective".to_string(),
             serde_json::to_string(&cfg).unwrap_or_default(),

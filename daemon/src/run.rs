@@ -56,6 +56,9 @@ pub struct RunOptions {
     pub max_cycles: Option<u64>,
     /// Prefix of the MCAP file names (default: felbrake-<UTC time>).
     pub log_prefix: Option<String>,
+    /// Run the identification program (`controller::excite`) instead of
+    /// the control law, until it ends.
+    pub identify: bool,
 }
 
 /// Why the daemon could not run.
@@ -153,6 +156,11 @@ pub fn run<B: InProcessBus + Send + 'static>(
         cfg.can_rx,
         Arc::clone(&car.vehicle),
     );
+    let node = if opts.identify {
+        node.identifying()
+    } else {
+        node
+    };
     // The log, before anything that could need reporting.
     let (sink, logger, text) = start_log(cfg, config_text, &car, &bus, opts, &weights_source)?;
     let say = |lvl: u8, msg: &str| {
@@ -308,6 +316,12 @@ fn start_log<B: InProcessBus>(
     );
     meta.insert("weights_source".to_string(), weights_source.to_string());
     meta.insert("period_ns".to_string(), cfg.period_ns().to_string());
+    if opts.identify {
+        meta.insert(
+            crate::replay::MODE_KEY.to_string(),
+            crate::replay::MODE_IDENTIFY.to_string(),
+        );
+    }
     let bus_name = match bus {
         BusChoice::Socket if car.interfaces.len() == 1 => {
             format!("socketcan:{}", car.interfaces[0])

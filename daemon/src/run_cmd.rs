@@ -51,6 +51,13 @@ pub struct RunArgs {
     /// Also write the run's report (loop timing, counters, log) as JSON here.
     #[arg(long, value_name = "FILE")]
     pub report_json: Option<PathBuf>,
+    /// Run the brake identification program instead of the control law:
+    /// 74 s of solenoid currents (steps, ramps, a staircase) with the car
+    /// standing, only while armed, released at once on the pedal, the
+    /// accelerator or the car moving, resumed where it stopped; then exit.
+    /// Fit the log with `felbrake-lab identify LOG.mcap --out DIR`.
+    #[arg(long)]
+    pub identify: bool,
 }
 
 pub fn load(path: &Path) -> Result<(Config, String)> {
@@ -185,6 +192,7 @@ pub fn run_on<B: InProcessBus + Send + 'static>(
     let opts = RunOptions {
         max_cycles,
         log_prefix: a.log_prefix.clone(),
+        identify: a.identify,
     };
     let report = run(cfg, text, bus, &opts, stop)?;
     print_report(&report);

@@ -41,6 +41,7 @@ fn a_real_log() -> Vec<u8> {
         let opts = RunOptions {
             max_cycles: Some(15),
             log_prefix: Some("p".into()),
+            identify: false,
         };
         let r = run(&cfg, &text, bus, &opts, Arc::new(AtomicBool::new(false))).unwrap();
         std::fs::read(&r.log.unwrap().files[0]).unwrap()

@@ -43,6 +43,7 @@ fn record_with(dir: &Path, cycles: u64, change: impl FnOnce(&mut Config)) -> Vec
     let opts = RunOptions {
         max_cycles: Some(cycles),
         log_prefix: Some("rec".into()),
+        identify: false,
     };
     let r = run(&cfg, &text, bus, &opts, Arc::new(AtomicBool::new(false))).unwrap();
     r.log.unwrap().files
@@ -372,6 +373,7 @@ fn candump_logs_convert_both_ways_and_a_bus_log_replays() {
         initial: controller::Network::random(1),
         config_toml: String::new(),
         car: felbrake::vehicle::Car::felbrake("can0"),
+        identify: false,
     })
     .unwrap();
     assert!(st.bus_log);

@@ -35,6 +35,7 @@ fn run_sim(cfg: &Config, text: &str, scenario: &str, cycles: u64) -> RunReport {
     let opts = RunOptions {
         max_cycles: Some(cycles),
         log_prefix: Some("run".into()),
+        identify: false,
     };
     run(cfg, text, bus, &opts, Arc::new(AtomicBool::new(false))).unwrap()
 }

@@ -43,6 +43,21 @@ pub enum ExperimentCmd {
         #[arg(long)]
         out: PathBuf,
     },
+    /// Brake identification proven on known plants: actuators drawn from
+    /// the ranges a user's brake may have, each through the identification
+    /// program on the daemon's own loop against vplant, logged, fitted;
+    /// every parameter against the drawn one.
+    Identify {
+        /// Output directory.
+        #[arg(long, default_value = "experiment-identify")]
+        out: PathBuf,
+        /// Actuators to draw.
+        #[arg(long, default_value_t = 50)]
+        plants: u64,
+        /// Seed of the draws.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+    },
     /// The lead among a radar's tracks: step 2 on a vehicle profile whose
     /// lead is its radar's track slots (the Toyota's by default) in drawn
     /// scenes of next-lane cars, parked cars, ghosts, slot changes and
@@ -115,6 +130,20 @@ pub fn run(cmd: &ExperimentCmd) -> Result<()> {
             let inputs = experiment::faults::bad_inputs(w1);
             experiment::faults::write(&rows, &inputs, out, &command_line())
                 .with_context(|| format!("writing {}", out.display()))?;
+            eprintln!("report: {}", out.join("REPORT.md").display());
+        }
+        ExperimentCmd::Identify { out, plants, seed } => {
+            let bar = ProgressBar::new(*plants);
+            bar.set_style(
+                ProgressStyle::with_template("{bar:40} {pos}/{len} plants, {per_sec}, {eta} left")
+                    .unwrap_or_else(|_| ProgressStyle::default_bar()),
+            );
+            let trials = felbrake_lab::identify::proof::study(*plants, *seed, || bar.inc(1))?;
+            bar.finish();
+            felbrake_lab::identify::proof::write(&trials, *seed, out, &command_line())
+                .with_context(|| format!("writing {}", out.display()))?;
+            let ok = trials.iter().filter(|t| t.ok).count();
+            eprintln!("  {ok} of {} plants within every tolerance", trials.len());
             eprintln!("report: {}", out.join("REPORT.md").display());
         }
         ExperimentCmd::Radar {

@@ -72,6 +72,16 @@ enum Command {
         #[arg(long, default_value_t = 0.1)]
         step_s: f64,
     },
+    /// Fit the brake actuator from logs: its dead time, the time constants
+    /// of building and releasing pressure, the dead band, the hysteresis
+    /// and the gain, with 95 % intervals; writes REPORT.md, summary.json,
+    /// figures of the measured against the fitted response, and brake.toml,
+    /// the configuration for felbrake.toml.
+    ///
+    /// The logs: an identification run (`felbrake run --identify`, the car
+    /// standing, armed), or ordinary stops; they need brake commands and a
+    /// calibrated pressure signal.
+    Identify(felbrake_lab::identify::IdentifyArgs),
     /// Reproduce the paper's experiments against baselines, or sweep beyond
     /// them; writes summary.json, REPORT.md and figures.
     #[command(subcommand)]
@@ -123,16 +133,19 @@ fn run() -> Result<()> {
     let args = Cli::parse();
     // The simulation prints its own result; the daemon loop it runs for
     // the log speaks only of what went wrong (RUST_LOG=info for the rest).
-    cli::init_tracing(if matches!(args.command, Command::Sim(_)) {
-        "warn"
-    } else {
-        "info"
-    });
+    cli::init_tracing(
+        if matches!(args.command, Command::Sim(_) | Command::Experiment(_)) {
+            "warn"
+        } else {
+            "info"
+        },
+    );
     cli::quiet_broken_pipe(match args.command {
         Command::Run(a) => run_sim::run(&a),
         Command::Sim(a) => sim::run(&a),
         Command::Plot(a) => plot_cmd::run(&a),
         Command::Experiment(cmd) => experiment_cmd::run(&cmd),
+        Command::Identify(a) => felbrake_lab::identify::run(&a),
         Command::Pattern {
             v_kph,
             a_max_g,

@@ -158,15 +158,7 @@ fn write_log(sc: &Scenario, start: &Network, dir: &Path, first_cycle_ns: u64) ->
     use std::sync::Arc;
     use std::sync::atomic::AtomicBool;
     let tmp = tempfile::tempdir().context("a temporary directory for the weights")?;
-    let mut cfg = felbrake::config::Config {
-        controller: sc.controller,
-        can_rx: sc.node,
-        ..Default::default()
-    };
-    cfg.control_loop.allow_non_realtime = true;
-    cfg.control_loop.lock_memory = false;
-    cfg.log.dir = dir.to_path_buf();
-    cfg.paths.weights = tmp.path().join("weights.json");
+    let cfg = felbrake_lab::lab_config(sc, dir, tmp.path().join("weights.json"));
     std::fs::write(&cfg.paths.weights, start.to_json()).context("writing the starting weights")?;
     let text = toml::to_string(&cfg).context("the configuration as TOML")?;
     let bus = felbrake::run::BusChoice::in_process(vplant::SimBus::new(sc, first_cycle_ns), false);
@@ -174,6 +166,7 @@ fn write_log(sc: &Scenario, start: &Network, dir: &Path, first_cycle_ns: u64) ->
     let opts = felbrake::run::RunOptions {
         max_cycles: Some(cycles.max(1)),
         log_prefix: Some(format!("sim-{}", sc.name)),
+        identify: false,
     };
     let r = felbrake::run::run(&cfg, &text, bus, &opts, Arc::new(AtomicBool::new(false)))?;
     for f in r.log.iter().flat_map(|l| l.files.iter()) {

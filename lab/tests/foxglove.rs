@@ -30,6 +30,7 @@ fn write_log(dir: &Path) -> std::path::PathBuf {
     let opts = RunOptions {
         max_cycles: Some(120),
         log_prefix: Some("drive".into()),
+        identify: false,
     };
     let r = run(&cfg, &text, bus, &opts, Arc::new(AtomicBool::new(false))).unwrap();
     r.log.unwrap().files[0].clone()

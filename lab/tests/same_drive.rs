@@ -52,6 +52,7 @@ fn the_lockstep_simulation_and_the_daemons_loop_drive_the_same_stop_byte_for_byt
     let opts = RunOptions {
         max_cycles: Some(n as u64),
         log_prefix: Some("same".into()),
+        identify: false,
     };
     let r = run(&cfg, "", bus, &opts, Arc::new(AtomicBool::new(false))).unwrap();
     let log = LogFile::read_path(&r.log.unwrap().files[0]).unwrap();
@@ -104,6 +105,7 @@ fn the_daemons_loop_keeps_the_cars_clock_on_simulated_time() {
     let opts = RunOptions {
         max_cycles: Some(3),
         log_prefix: Some("clock".into()),
+        identify: false,
     };
     let r = run(&cfg, "", bus, &opts, Arc::new(AtomicBool::new(false))).unwrap();
     let log = LogFile::read_path(&r.log.unwrap().files[0]).unwrap();

@@ -302,6 +302,7 @@ pub const BUILTIN: &[(&str, &str)] = &[
         include_str!("../scenarios/mass_plus200.toml"),
     ),
     ("downgrade3", include_str!("../scenarios/downgrade3.toml")),
+    ("identify", include_str!("../scenarios/identify.toml")),
 ];
 
 impl Scenario {
