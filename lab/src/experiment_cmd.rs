@@ -54,6 +54,9 @@ pub enum ExperimentCmd {
         /// Actuators to draw.
         #[arg(long, default_value_t = 50)]
         plants: u64,
+        /// Cars to draw for the deceleration per MPa (one stop each).
+        #[arg(long, default_value_t = 20)]
+        cars: u64,
         /// Seed of the draws.
         #[arg(long, default_value_t = 1)]
         seed: u64,
@@ -132,15 +135,21 @@ pub fn run(cmd: &ExperimentCmd) -> Result<()> {
                 .with_context(|| format!("writing {}", out.display()))?;
             eprintln!("report: {}", out.join("REPORT.md").display());
         }
-        ExperimentCmd::Identify { out, plants, seed } => {
-            let bar = ProgressBar::new(*plants);
+        ExperimentCmd::Identify {
+            out,
+            plants,
+            cars,
+            seed,
+        } => {
+            let bar = ProgressBar::new(*plants + *cars);
             bar.set_style(
                 ProgressStyle::with_template("{bar:40} {pos}/{len} plants, {per_sec}, {eta} left")
                     .unwrap_or_else(|_| ProgressStyle::default_bar()),
             );
             let trials = felbrake_lab::identify::proof::study(*plants, *seed, || bar.inc(1))?;
+            let car_trials = felbrake_lab::identify::proof::car_study(*cars, *seed, || bar.inc(1))?;
             bar.finish();
-            felbrake_lab::identify::proof::write(&trials, *seed, out, &command_line())
+            felbrake_lab::identify::proof::write(&trials, &car_trials, *seed, out, &command_line())
                 .with_context(|| format!("writing {}", out.display()))?;
             let ok = trials.iter().filter(|t| t.ok).count();
             eprintln!("  {ok} of {} plants within every tolerance", trials.len());

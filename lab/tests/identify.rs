@@ -23,7 +23,7 @@ fn two_drawn_actuators_are_recovered_within_the_tolerances() {
         assert!(e[5].abs() <= RELATIVE_TOL, "gain {t:?}");
         assert!(t.ok);
         // The snippet is a configuration felbrake accepts.
-        let text = Snippet::of(&t.fit).toml("a test");
+        let text = Snippet::of(&t.fit, None).toml("a test");
         let cfg =
             felbrake::config::Config::from_toml(&text, std::path::Path::new("brake.toml")).unwrap();
         let b = cfg.controller.brake;
@@ -52,4 +52,20 @@ fn an_identification_run_replays_byte_for_byte() {
     });
     assert!(d.is_none(), "{d:?}");
     assert!(braking > 500, "{braking} cycles with a request");
+}
+
+#[test]
+fn one_ordinary_stop_gives_the_cars_deceleration_per_mpa() {
+    for k in [0, 5] {
+        let c = proof::car_trial(1, k).unwrap();
+        let f = c.fit.as_ref().expect("the stop gives a fit");
+        assert!(c.error.abs() <= RELATIVE_TOL, "{c:?}");
+        assert!(f.samples >= 40, "{c:?}");
+        // The brake-off deceleration: rolling resistance and the grade.
+        let grade_mps2 = 9.8 * c.grade_pct / 100.0;
+        assert!(
+            (f.decel_off_mps2 - (0.147 + grade_mps2)).abs() < 0.15,
+            "{c:?}"
+        );
+    }
 }

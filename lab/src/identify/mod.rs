@@ -11,9 +11,11 @@
 //! (`felbrake run --identify`, [`controller::excite`]), but any log with
 //! commands and pressure fits (ordinary stops excite less of the loop, and
 //! the intervals say so). [`fit`] says how; [`proof`] shows it on known
-//! plants.
+//! plants. The car's side, the deceleration per MPa and with the brake
+//! off, comes from the logs' ordinary stops ([`decel`]).
 
 pub mod data;
+pub mod decel;
 pub mod fit;
 pub mod model;
 pub mod proof;
@@ -48,7 +50,10 @@ pub const NOMINAL_LAG_S: f64 = 0.11;
 pub fn run(a: &IdentifyArgs) -> anyhow::Result<()> {
     use anyhow::Context;
     let mut runs = Vec::new();
+    let mut samples: Vec<decel::Sample> = Vec::new();
     for p in &a.logs {
+        let first = samples.last().map_or(0, |s| s.stretch + 1);
+        samples.extend(decel::read(p, first)?);
         match data::read(p)? {
             Some(r) => {
                 eprintln!(
@@ -73,9 +78,23 @@ pub fn run(a: &IdentifyArgs) -> anyhow::Result<()> {
     let t0 = std::time::Instant::now();
     let f = fit::fit(&runs)?;
     let took_s = t0.elapsed().as_secs_f64();
-    report::write(&f, &runs, &a.logs, &a.out, took_s)
+    let car = decel::fit(&samples);
+    report::write(&f, car.as_ref(), &runs, &a.logs, &a.out, took_s)
         .with_context(|| format!("writing {}", a.out.display()))?;
     eprintln!("{}", report::one_line(&f));
+    match &car {
+        Some(c) => eprintln!(
+            "  deceleration per MPa {:.3} +- {:.3} m/s^2 from {} samples of {} stop(s), brake off {:.3} m/s^2",
+            c.decel_per_mpa,
+            c.decel_per_mpa_ci95,
+            c.samples,
+            c.offsets_mps2.len(),
+            c.decel_off_mps2
+        ),
+        None => eprintln!(
+            "  no stops in the logs to fit the deceleration per MPa from (an identification run stands still)"
+        ),
+    }
     eprintln!(
         "report: {}; configuration: {}",
         a.out.join("REPORT.md").display(),

@@ -9,6 +9,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Result;
 
+use super::decel::DecelFit;
 use super::fit::{Fit, Run, predict};
 use super::{NOMINAL_LAG_S, SHIPPED_PREVIEW_S};
 use crate::experiment::plot::{Line, Panel, figure};
@@ -24,11 +25,21 @@ pub struct Snippet {
     pub hysteresis_a: f64,
     /// `[controller] ff_preview_s`.
     pub ff_preview_s: f64,
+    /// `[controller.brake] decel_per_mpa` and `decel_off_mps2`, when the
+    /// logs had stops to fit them from.
+    pub decel: Option<(f64, f64)>,
 }
 
+/// The shipped prior of the deceleration per MPa against the nominal car's
+/// (0.6 against 0.98): the prior is the weakest brake expected, so that
+/// before the estimator has data the feedforward errs on the firm side.
+/// A fitted car's prior keeps that share of what was measured.
+pub const PRIOR_SHARE: f64 = 0.6 / 0.98;
+
 impl Snippet {
-    /// From a fit, within the ranges the configuration allows.
-    pub fn of(f: &Fit) -> Self {
+    /// From a fit (and the car side's, if any), within the ranges the
+    /// configuration allows.
+    pub fn of(f: &Fit, car: Option<&DecelFit>) -> Self {
         let s = &f.shape;
         let lag = s.dead_time_s + s.tau_rise_s;
         Self {
@@ -36,6 +47,12 @@ impl Snippet {
             i_threshold_a: (s.centre_a + s.width_a / 2.0).clamp(0.0, 2.0),
             hysteresis_a: s.width_a.clamp(0.0, 1.0),
             ff_preview_s: (SHIPPED_PREVIEW_S + lag - NOMINAL_LAG_S).clamp(0.0, 1.0),
+            decel: car.map(|c| {
+                (
+                    (c.decel_per_mpa * PRIOR_SHARE).clamp(0.01, 20.0),
+                    c.decel_off_mps2.clamp(-3.0, 3.0),
+                )
+            }),
         }
     }
 
@@ -51,8 +68,21 @@ impl Snippet {
              [controller.brake]\n\
              mpa_per_a = {:.3}\n\
              i_threshold_a = {:.3}\n\
-             hysteresis_a = {:.3}\n",
-            self.ff_preview_s, self.mpa_per_a, self.i_threshold_a, self.hysteresis_a
+             hysteresis_a = {:.3}\n{}",
+            self.ff_preview_s,
+            self.mpa_per_a,
+            self.i_threshold_a,
+            self.hysteresis_a,
+            match self.decel {
+                Some((b, c)) => format!(
+                    "# The prior: 0.61 of the measured deceleration per MPa, the\n\
+                     # shipped prior's share of the nominal car's (the estimator\n\
+                     # finds the day's value within a few cycles of braking).\n\
+                     decel_per_mpa = {b:.3}\n\
+                     decel_off_mps2 = {c:.3}\n"
+                ),
+                None => String::new(),
+            }
         )
     }
 }
@@ -80,9 +110,16 @@ pub fn one_line(f: &Fit) -> String {
 }
 
 /// Writes the report of `f` on `runs` (from `logs`) into `out`.
-pub fn write(f: &Fit, runs: &[Run], logs: &[PathBuf], out: &Path, took_s: f64) -> Result<()> {
+pub fn write(
+    f: &Fit,
+    car: Option<&DecelFit>,
+    runs: &[Run],
+    logs: &[PathBuf],
+    out: &Path,
+    took_s: f64,
+) -> Result<()> {
     std::fs::create_dir_all(out)?;
-    let snip = Snippet::of(f);
+    let snip = Snippet::of(f, car);
     let about = format!(
         "{} samples from {} log(s), RMS {:.1} kPa",
         f.samples,
@@ -90,18 +127,24 @@ pub fn write(f: &Fit, runs: &[Run], logs: &[PathBuf], out: &Path, took_s: f64) -
         f.rms_pa * 1e-3
     );
     std::fs::write(out.join("brake.toml"), snip.toml(&about))?;
-    let summary = serde_json::json!({ "fit": f, "snippet": snip, "fit_s": took_s,
+    let summary = serde_json::json!({ "fit": f, "car": car, "snippet": snip, "fit_s": took_s,
         "logs": logs.iter().map(|p| p.display().to_string()).collect::<Vec<_>>() });
     std::fs::write(
         out.join("summary.json"),
         serde_json::to_string_pretty(&summary)? + "\n",
     )?;
     figures(f, runs, out)?;
-    std::fs::write(out.join("REPORT.md"), markdown(f, &snip, logs, took_s))?;
+    std::fs::write(out.join("REPORT.md"), markdown(f, car, &snip, logs, took_s))?;
     Ok(())
 }
 
-fn markdown(f: &Fit, snip: &Snippet, logs: &[PathBuf], took_s: f64) -> String {
+fn markdown(
+    f: &Fit,
+    car: Option<&DecelFit>,
+    snip: &Snippet,
+    logs: &[PathBuf],
+    took_s: f64,
+) -> String {
     let s = &f.shape;
     let c = &f.ci95;
     let mut m = String::new();
@@ -152,6 +195,30 @@ fn markdown(f: &Fit, snip: &Snippet, logs: &[PathBuf], took_s: f64) -> String {
         f.rms_pa * 1e-3,
         f.rho
     );
+    match car {
+        Some(c) => {
+            let _ = writeln!(
+                m,
+                "## The car\n\nFrom {} samples of {} stop(s) in the logs: deceleration per \
+                 MPa **{:.3} +- {:.3} m/s^2**, with the brake off {:.3} m/s^2 (the median of \
+                 the stops' offsets; each stop's road and load its own), RMS {:.3} m/s^2.\n",
+                c.samples,
+                c.offsets_mps2.len(),
+                c.decel_per_mpa,
+                c.decel_per_mpa_ci95,
+                c.decel_off_mps2,
+                c.rms_mps2
+            );
+        }
+        None => {
+            let _ = writeln!(
+                m,
+                "## The car\n\nThe logs have no stop to fit the deceleration per MPa from (an \
+                 identification run stands still): `decel_per_mpa` and `decel_off_mps2` stay as \
+                 configured; add the logs of a few ordinary stops.\n"
+            );
+        }
+    }
     let _ = writeln!(
         m,
         "## The configuration\n\n`brake.toml` beside this report (merge it into \
