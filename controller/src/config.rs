@@ -129,6 +129,13 @@ pub struct ControllerConfig {
     pub plan_min_m: f64,
     /// A lead vehicle slower than this (absolute) counts as stopped, m/s.
     pub lead_stopped_mps: f64,
+    /// How far the wheels' speed may be off the car's, relative (tyre
+    /// radius, wear, inflation): a lead's speed is the wheels' plus the
+    /// radar's closing speed, so a standing car seen from 14 m/s on wheels
+    /// 4 % fast reads 0.6 m/s. A lead that is not braking and slower than
+    /// `lead_stopped_mps` plus this share of the own speed counts as
+    /// stopped (before, such a car was never braked for).
+    pub wheel_scale_tol: f64,
     /// Braking engages only above this own speed, m/s.
     pub v_engage_min_mps: f64,
     /// Own speed at or below which the car counts as stopped, m/s.
@@ -234,6 +241,7 @@ impl Default for ControllerConfig {
             plan_range_m: 60.0,
             plan_min_m: 0.5,
             lead_stopped_mps: 0.5,
+            wheel_scale_tol: 0.06,
             v_engage_min_mps: 2.0,
             v_stopped_mps: 0.05,
             stop_confirm_s: 0.5,
@@ -371,6 +379,7 @@ impl ControllerConfig {
             c.push("plan_min_m", self.plan_min_m, "must be below plan_range_m");
         }
         c.within("lead_stopped_mps", self.lead_stopped_mps, 0.0, 3.0);
+        c.within("wheel_scale_tol", self.wheel_scale_tol, 0.0, 0.2);
         c.within("v_engage_min_mps", self.v_engage_min_mps, 0.0, 30.0);
         // Holding is entered on evidence gathered over this window: shorter
         // than two cycles is no evidence, longer than 5 s never holds.

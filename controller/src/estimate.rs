@@ -333,14 +333,22 @@ impl Estimator {
         );
         e.v_lead_mps = self.lead.v.unwrap_or(f64::NAN);
         e.a_lead_mps2 = self.lead.a;
-        e.lead_stopped = self.lead.v.is_some_and(|v| v <= cfg.lead_stopped_mps);
+        // A lead not braking is stopped within what the wheels' scale can
+        // make of the own speed (`wheel_scale_tol`); one braking to a stop
+        // is followed down to `lead_stopped_mps`, its stop point predicted.
+        let not_braking = self.lead_slow.a < cfg.lead_decel_min_mps2;
+        let stopped_mps = cfg.lead_stopped_mps
+            + if not_braking {
+                cfg.wheel_scale_tol * v_wheel.unwrap_or(0.0)
+            } else {
+                0.0
+            };
+        e.lead_stopped = self.lead.v.is_some_and(|v| v <= stopped_mps);
 
         // 2. The own speed. The wheels read its magnitude: a car rolling
         //    backwards from a stopped lead is told by the gap opening.
         (e.v_mps, e.v_source) = match (wheel_mps, v_wheel, lead, self.lead.v) {
-            (_, Some(v), Some(l), Some(vl))
-                if vl <= cfg.lead_stopped_mps && l.v_rel_mps > 0.5 * v =>
-            {
+            (_, Some(v), Some(l), Some(vl)) if vl <= stopped_mps && l.v_rel_mps > 0.5 * v => {
                 (-v, SpeedSource::Wheels)
             }
             (_, Some(v), _, _) => (v, SpeedSource::Wheels),
@@ -624,6 +632,52 @@ mod tests {
         assert!((e.v_mps - (v + 0.3)).abs() < 1e-9, "{e:?}");
         let e = est.update(&cfg, Some(0.0), lead(d, -0.05), true, Some(0.0), DT);
         assert!((e.v_mps - 0.05).abs() < 1e-9, "{e:?}");
+    }
+
+    #[test]
+    fn a_standing_car_seen_on_wheels_that_read_fast_is_stopped() {
+        // 14 m/s true, the wheels 4 % fast: the standing car ahead reads
+        // 0.56 m/s, above lead_stopped_mps, and is not braking.
+        let cfg = ControllerConfig::default();
+        let mut est = Estimator::new();
+        let (v_true, v_wheels) = (14.0, 14.0 * 1.04);
+        let mut d = 80.0;
+        let mut e = Estimate::NONE;
+        for _ in 0..20 {
+            d -= v_true * DT;
+            e = est.update(&cfg, Some(v_wheels), lead(d, -v_true), false, None, DT);
+        }
+        assert!(e.v_lead_mps > cfg.lead_stopped_mps, "{e:?}");
+        assert!(e.lead_stopped && (e.lead_stop_m - d).abs() < 1e-9, "{e:?}");
+        // Without the tolerance it would never be braked for.
+        let strict = ControllerConfig {
+            wheel_scale_tol: 0.0,
+            ..cfg
+        };
+        let mut est = Estimator::new();
+        let mut d = 80.0;
+        for _ in 0..20 {
+            d -= v_true * DT;
+            e = est.update(&strict, Some(v_wheels), lead(d, -v_true), false, None, DT);
+        }
+        assert!(!e.lead_stopped && e.lead_stop_m.is_infinite(), "{e:?}");
+    }
+
+    #[test]
+    fn a_lead_braking_to_a_stop_is_followed_down_to_lead_stopped_mps() {
+        // A lead braking at 3 m/s^2, now at 1 m/s, we at 14 m/s: its stop
+        // point is predicted, not taken to be where it is.
+        let cfg = ControllerConfig::default();
+        let mut est = Estimator::new();
+        let (mut d, mut v_lead) = (30.0, 7.0);
+        let mut e = Estimate::NONE;
+        while v_lead > 1.0 {
+            v_lead -= 3.0 * DT;
+            d -= (14.0 - v_lead) * DT;
+            e = est.update(&cfg, Some(14.0), lead(d, v_lead - 14.0), false, None, DT);
+        }
+        assert!(!e.lead_stopped, "{e:?}");
+        assert!(e.lead_stop_m > d + 0.1, "{e:?}");
     }
 
     #[test]
