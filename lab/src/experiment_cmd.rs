@@ -43,6 +43,25 @@ pub enum ExperimentCmd {
         #[arg(long)]
         out: PathBuf,
     },
+    /// The sweep over plants: the sweep's cars, roads and leads with drawn
+    /// brake actuators, wheel scales and, in a fifth, no pressure signal;
+    /// FEL with Holding on, the shipped brake model against the one
+    /// identification fits for each plant.
+    Plants {
+        /// Output directory.
+        #[arg(long, default_value = "experiment-plants")]
+        out: PathBuf,
+        /// Points to draw.
+        #[arg(long, default_value_t = 1000)]
+        points: usize,
+        /// Seed of the draws.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Only the shipped configuration (no identification run per point:
+        /// about 30 times faster).
+        #[arg(long)]
+        shipped_only: bool,
+    },
     /// Brake identification proven on known plants: actuators drawn from
     /// the ranges a user's brake may have, each through the identification
     /// program on the daemon's own loop against vplant, logged, fitted;
@@ -132,6 +151,31 @@ pub fn run(cmd: &ExperimentCmd) -> Result<()> {
             let rows = experiment::faults::matrix(w1, |l| eprintln!("  {l}"))?;
             let inputs = experiment::faults::bad_inputs(w1);
             experiment::faults::write(&rows, &inputs, out, &command_line())
+                .with_context(|| format!("writing {}", out.display()))?;
+            eprintln!("report: {}", out.join("REPORT.md").display());
+        }
+        ExperimentCmd::Plants {
+            out,
+            points,
+            seed,
+            shipped_only,
+        } => {
+            use experiment::plants::{self, BrakeConfig};
+            let pts = plants::plant_points(*points, *seed);
+            let configs: &[BrakeConfig] = if *shipped_only {
+                &[BrakeConfig::Shipped]
+            } else {
+                &[BrakeConfig::Shipped, BrakeConfig::Identified]
+            };
+            let bar = ProgressBar::new((pts.len() * configs.len()) as u64);
+            bar.set_style(
+                ProgressStyle::with_template("{bar:40} {pos}/{len} runs, {per_sec}, {eta} left")
+                    .unwrap_or_else(|_| ProgressStyle::default_bar()),
+            );
+            let w = experiment::shipped_weights()?;
+            let results = plants::study(&pts, configs, w, || bar.inc(1))?;
+            bar.finish();
+            plants::write(&results, out, &command_line())
                 .with_context(|| format!("writing {}", out.display()))?;
             eprintln!("report: {}", out.join("REPORT.md").display());
         }

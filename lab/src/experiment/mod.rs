@@ -15,6 +15,7 @@
 //! - [`report`] writes `summary.json` and `REPORT.md`, [`plot`] the figures.
 
 pub mod faults;
+pub mod plants;
 pub mod plot;
 pub mod radar;
 pub mod report;
@@ -1045,34 +1046,50 @@ pub fn sweep(
         .map(|&(point, law, hold)| {
             let mut sc = with_law(&sweep_scenario(base, &point), law, law == ControlLaw::Fel);
             sc.controller.hold_enabled = hold;
-            let ctrl = match law {
-                ControlLaw::Fel => Controller::with_network(sc.controller, w_fel),
-                _ => Controller::new(sc.controller),
-            };
-            let mut sim = Lockstep::new(&sc, ctrl);
-            let mut obs = SweepObserver::new();
-            let s = sim.run(&mut obs);
+            let r = sweep_run(&sc, point, w_fel, None);
             tick();
-            let mut m = obs.m;
-            m.stop_error_m = s.stop_error_m;
-            m.min_gap_m = s.min_gap_m;
-            m.stopped = s.stopped;
-            m.peak_jerk_mps3 = s.peak_jerk_mps3;
-            m.learning_updates = s.learning_updates;
-            m.needed_jerk_mps3 = needed_jerk_mps3(&sc);
-            let least = LEAST_JERK_REACTIONS_S.map(|t| least_jerk_mps3(&sc, t));
-            m.least_jerk_mps3 = match least {
-                [Some(a), Some(b), Some(c)] => Some([a, b, c]),
-                _ => None,
-            };
-            SweepResult {
-                point,
-                law,
-                hold,
-                metrics: m,
-            }
+            r
         })
         .collect()
+}
+
+/// One sweep run of `sc` (its law and hold setting as configured) at
+/// `point`, on felbrake's own message set or on `vehicle`'s.
+pub fn sweep_run(
+    sc: &Scenario,
+    point: SweepPoint,
+    w_fel: Network,
+    vehicle: Option<std::sync::Arc<can_defs::profile::Vehicle>>,
+) -> SweepResult {
+    let law = sc.controller.law;
+    let ctrl = match law {
+        ControlLaw::Fel => Controller::with_network(sc.controller, w_fel),
+        _ => Controller::new(sc.controller),
+    };
+    let mut sim = Lockstep::new(sc, ctrl);
+    if let Some(v) = vehicle {
+        sim = sim.on_vehicle(v);
+    }
+    let mut obs = SweepObserver::new();
+    let s = sim.run(&mut obs);
+    let mut m = obs.m;
+    m.stop_error_m = s.stop_error_m;
+    m.min_gap_m = s.min_gap_m;
+    m.stopped = s.stopped;
+    m.peak_jerk_mps3 = s.peak_jerk_mps3;
+    m.learning_updates = s.learning_updates;
+    m.needed_jerk_mps3 = needed_jerk_mps3(sc);
+    let least = LEAST_JERK_REACTIONS_S.map(|t| least_jerk_mps3(sc, t));
+    m.least_jerk_mps3 = match least {
+        [Some(a), Some(b), Some(c)] => Some([a, b, c]),
+        _ => None,
+    };
+    SweepResult {
+        point,
+        law,
+        hold: sc.controller.hold_enabled,
+        metrics: m,
+    }
 }
 
 /// p50, p95 and max of a sample (NaN when empty).
