@@ -3,12 +3,14 @@
 //! frames can be read by can-utils (canplayer, log2asc, ...).
 //!
 //! A candump log line is `(SECONDS.MICROS) IFACE ID#DATA`, the ID in hex
-//! (3 digits standard, 8 extended), DATA as hex pairs. felbrake's bus log
+//! (3 digits standard, 8 extended), DATA as hex pairs; the socketcan
+//! crate's `dump` module reads it by can-utils' grammar. felbrake's bus log
 //! holds classic data frames by their ID, standard up to 0x7FF and extended
 //! above it, so an ID is never changed: a CAN FD frame (`ID##F...`), a
-//! remote frame (`ID#R`) and an extended frame whose ID a standard one
-//! could have (`000001A0#...`) cannot be kept, and are refused with their
-//! line number, or left out and counted when asked ([`parse_log`]).
+//! remote frame (`ID#R`), an error frame and an extended frame whose ID a
+//! standard one could have (`000001A0#...`) cannot be kept, and are refused
+//! with their line number, or left out and counted when asked
+//! ([`parse_log`]).
 
 use std::collections::BTreeMap;
 use std::io::{BufWriter, Write};
@@ -53,6 +55,8 @@ pub enum Foreign {
     /// An extended frame with an ID of 0x7FF or less, which the bus log
     /// would read back as a standard frame.
     ExtendedLowId,
+    /// An error frame (`candump -e`): the controller's report, not traffic.
+    Error,
 }
 
 /// How many frames of each foreign kind [`parse_log`] left out.
@@ -64,30 +68,27 @@ pub struct Skipped {
     pub remote: usize,
     /// Extended frames with an ID a standard frame could have.
     pub extended_low_id: usize,
+    /// Error frames.
+    pub error: usize,
 }
 
 impl Skipped {
     /// All frames left out.
     pub fn total(&self) -> usize {
-        self.fd + self.remote + self.extended_low_id
+        self.fd + self.remote + self.extended_low_id + self.error
     }
-}
-
-fn parse_ts(s: &str) -> Option<u64> {
-    let s = s.strip_prefix('(')?.strip_suffix(')')?;
-    let (sec, frac) = s.split_once('.')?;
-    if sec.is_empty() || frac.is_empty() || frac.len() > 9 {
-        return None;
-    }
-    let sec: u64 = sec.parse().ok()?;
-    let digits: u64 = frac.parse().ok()?;
-    let ns = digits.checked_mul(10u64.pow(9 - frac.len() as u32))?;
-    sec.checked_mul(1_000_000_000)?.checked_add(ns)
 }
 
 /// Parses one line; Ok(None) for an empty line; a frame the bus log cannot
 /// keep is an error with [`CandumpError::foreign`] set.
+///
+/// The grammar is can-utils', read by the socketcan crate's `dump` module
+/// (six digits of microseconds, a 3-digit standard or an 8-digit extended
+/// ID, `#` data, `##` CAN FD, `#R` remote, error frames by CAN_ERR_FLAG);
+/// this adds the line number and what felbrake's bus log can keep.
 pub fn parse_line(line: &str, number: usize) -> Result<Option<BusFrame>, CandumpError> {
+    use socketcan::dump::{ParseError, Reader};
+    use socketcan::{CanAnyFrame, CanFrame, EmbeddedFrame, Frame as _};
     let err = |reason: &str| CandumpError {
         line: number,
         reason: reason.to_string(),
@@ -105,49 +106,46 @@ pub fn parse_line(line: &str, number: usize) -> Result<Option<BusFrame>, Candump
     if line.is_empty() {
         return Ok(None);
     }
-    let mut parts = line.split_ascii_whitespace();
-    let (Some(ts), Some(iface), Some(body)) = (parts.next(), parts.next(), parts.next()) else {
-        return Err(err("expected `(TIME) IFACE ID#DATA`"));
+    let record = match Reader::from_reader(line.as_bytes()).next_record() {
+        Ok(Some(r)) => r,
+        Ok(None) => return Ok(None),
+        Err(ParseError::InvalidTimestamp) => {
+            return Err(err(
+                "bad timestamp (expected `(SECONDS.MICROSECONDS)`, six digits after the point)",
+            ));
+        }
+        Err(ParseError::UnexpectedEndOfLine) => {
+            return Err(err("expected `(TIME) IFACE ID#DATA`"));
+        }
+        Err(ParseError::InvalidCanFrame) => {
+            return Err(err(
+                "bad frame (expected ID#DATA: 3 hex digits up to 7FF or 8 up to 1FFFFFFF, up to 8 data bytes as hex pairs)",
+            ));
+        }
+        Err(e) => return Err(err(&format!("not a candump log line ({e})"))),
     };
-    let t_ns = parse_ts(ts).ok_or_else(|| err("bad timestamp (expected `(SECONDS.FRACTION)`)"))?;
-    let (id, data) = body
-        .split_once('#')
-        .ok_or_else(|| err("no `#` between ID and data"))?;
-    if !(id.len() == 3 || id.len() == 8) || !id.bytes().all(|b| b.is_ascii_hexdigit()) {
-        return Err(err("bad CAN ID (3 or 8 hex digits)"));
-    }
-    let extended = id.len() == 8;
-    let id = u32::from_str_radix(id, 16).map_err(|_| err("bad CAN ID"))?;
-    if id > 0x1FFF_FFFF {
-        return Err(err("CAN ID beyond 29 bits"));
-    }
-    if !extended && id > 0x7FF {
-        return Err(err("standard CAN ID beyond 11 bits (0x7FF)"));
-    }
-    if data.starts_with('#') {
-        return Err(foreign(Foreign::Fd, "a CAN FD frame"));
-    }
-    if data.starts_with('R') || data.starts_with('r') {
-        return Err(foreign(Foreign::Remote, "a remote frame"));
-    }
-    if extended && id <= 0x7FF {
+    let data = match record.frame {
+        CanAnyFrame::Normal(f) => f,
+        CanAnyFrame::Remote(_) => return Err(foreign(Foreign::Remote, "a remote frame")),
+        CanAnyFrame::Fd(_) => return Err(foreign(Foreign::Fd, "a CAN FD frame")),
+        CanAnyFrame::Error(_) => return Err(foreign(Foreign::Error, "an error frame")),
+    };
+    let frame = CanFrame::Data(data);
+    let id = frame.raw_id();
+    if frame.is_extended() && id <= 0x7FF {
         return Err(foreign(
             Foreign::ExtendedLowId,
             "an extended frame with an ID of 0x7FF or less",
         ));
     }
-    if data.len() % 2 != 0 || data.len() > 16 || !data.bytes().all(|b| b.is_ascii_hexdigit()) {
-        return Err(err("bad data (up to 8 bytes as hex pairs)"));
-    }
-    let mut bytes = [0u8; 8];
-    for (k, pair) in data.as_bytes().chunks(2).enumerate() {
-        let hex = std::str::from_utf8(pair).map_err(|_| err("bad data"))?;
-        bytes[k] = u8::from_str_radix(hex, 16).map_err(|_| err("bad data"))?;
-    }
+    let t_ns = record
+        .t_us
+        .checked_mul(1000)
+        .ok_or_else(|| err("timestamp beyond 2554 (u64 nanoseconds)"))?;
     Ok(Some(BusFrame {
         t_ns,
-        iface: iface.to_string(),
-        frame: Frame::new(id, &bytes[..data.len() / 2], t_ns),
+        iface: record.device,
+        frame: Frame::new(id, frame.data(), t_ns),
     }))
 }
 
@@ -211,6 +209,7 @@ impl<R: std::io::BufRead> CandumpReader<R> {
                 Err(e) if self.skip_foreign && e.foreign.is_some() => match e.foreign {
                     Some(Foreign::Fd) => self.skipped.fd += 1,
                     Some(Foreign::Remote) => self.skipped.remote += 1,
+                    Some(Foreign::Error) => self.skipped.error += 1,
                     _ => self.skipped.extended_low_id += 1,
                 },
                 Err(e) => return Err(e.into()),
@@ -605,7 +604,7 @@ mod tests {
         assert_eq!(f.t_ns, 1_765_750_000_012_345_000);
         assert_eq!((f.frame.id, f.frame.len), (0x1A0, 8));
         assert_eq!(format_line(f.t_ns, &f.iface, &f.frame), l);
-        let ext = parse_line("(1.5) can0 18FF0011#", 2).unwrap().unwrap();
+        let ext = parse_line("(1.500000) can0 18FF0011#", 2).unwrap().unwrap();
         assert_eq!(
             (ext.frame.id, ext.frame.len, ext.t_ns),
             (0x18FF_0011, 0, 1_500_000_000)
@@ -618,12 +617,19 @@ mod tests {
         // with a standard-looking ID are refused; a 3-digit ID beyond 11
         // bits is not a standard frame.
         let kind = |l: &str| parse_line(l, 3).unwrap_err().foreign;
-        assert_eq!(kind("(1.0) can0 123#R"), Some(Foreign::Remote));
-        assert_eq!(kind("(1.0) can0 123##1AA"), Some(Foreign::Fd));
-        assert_eq!(kind("(1.0) can0 000001A0#00"), Some(Foreign::ExtendedLowId));
-        assert_eq!(kind("(1.0) can0 800#00"), None);
-        let log =
-            "(1.0) can0 1A0#00\n(1.1) can0 123#R\n(1.2) can0 000001A0#00\n(1.3) can0 123##1AA\n";
+        assert_eq!(kind("(1.000000) can0 123#R"), Some(Foreign::Remote));
+        assert_eq!(kind("(1.000000) can0 123##1AA"), Some(Foreign::Fd));
+        assert_eq!(
+            kind("(1.000000) can0 000001A0#00"),
+            Some(Foreign::ExtendedLowId)
+        );
+        assert_eq!(
+            kind("(1.000000) can0 20000004#000C000000000000"),
+            Some(Foreign::Error)
+        );
+        assert_eq!(kind("(1.000000) can0 800#00"), None);
+        let log = "(1.000000) can0 1A0#00\n(1.100000) can0 123#R\n(1.200000) can0 000001A0#00\n\
+                   (1.300000) can0 123##1AA\n(1.400000) can0 20000004#000C000000000000\n";
         let e = parse_log(log, false).unwrap_err();
         assert_eq!((e.line, e.foreign), (2, Some(Foreign::Remote)));
         let (frames, skipped) = parse_log(log, true).unwrap();
@@ -633,19 +639,21 @@ mod tests {
             Skipped {
                 fd: 1,
                 remote: 1,
-                extended_low_id: 1
+                extended_low_id: 1,
+                error: 1
             }
         );
         for bad in [
             "garbage",
             "(x.1) can0 123#00",
-            "(1.0) can0 12#00",
-            "(1.0) can0 123#0",
-            "(1.0) can0 123#001122334455667788",
-            "(1.0) can0 FFFFFFFF#00",
-            "(1.0) can0 123",
-            "(99999999999999999999.0) can0 123#00",
+            "(1.000000) can0 12#00",
+            "(1.000000) can0 123#0",
+            "(1.000000) can0 123#001122334455667788",
+            "(1.000000) can0 FFFFFFFF#00",
+            "(1.000000) can0 123",
+            "(99999999999999999999.000000) can0 123#00",
             "(1.0000000001) can0 123#00",
+            "(1.5) can0 123#00",
         ] {
             assert!(parse_line(bad, 9).is_err(), "{bad}");
         }
@@ -660,7 +668,7 @@ mod tests {
             e.contains("line 1") && e.contains("longer than 4096"),
             "{e}"
         );
-        let text = "(1.0) vcan0 1A0#00\n(1.1) vcan0 1A0#01\n\u{1}\u{ff}";
+        let text = "(1.000000) vcan0 1A0#00\n(1.100000) vcan0 1A0#01\n\u{1}\u{ff}";
         let mut r = CandumpReader::new(text.as_bytes(), false);
         assert!(r.next_frame().unwrap().is_some());
         assert!(r.next_frame().unwrap().is_some());
@@ -672,7 +680,7 @@ mod tests {
     fn a_conversion_that_fails_leaves_no_partial_output() {
         let dir = tempfile::tempdir().unwrap();
         let out = dir.path().join("bus.mcap");
-        let text = "(1.0) vcan0 1A0#00\n(1.1) vcan0 1A0##F00\n";
+        let text = "(1.000000) vcan0 1A0#00\n(1.100000) vcan0 1A0##F00\n";
         let e = candump_to_mcap(text.as_bytes(), false, "t", &out, BusMap::Single).unwrap_err();
         assert!(e.to_string().contains("line 2"), "{e}");
         assert!(!out.exists());

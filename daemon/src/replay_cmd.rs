@@ -83,8 +83,9 @@ pub struct ConvertArgs {
     #[arg(long, short, value_name = "FILE")]
     pub config: Option<PathBuf>,
     /// Leave out the frames of a candump log that felbrake's bus log cannot
-    /// keep (CAN FD, remote, extended frames with an ID of 0x7FF or less),
-    /// and say how many, instead of refusing the log at the first one.
+    /// keep (CAN FD, remote, error frames, extended frames with an ID of
+    /// 0x7FF or less), and say how many, instead of refusing the log at the
+    /// first one.
     #[arg(long)]
     pub skip_foreign: bool,
 }
@@ -123,10 +124,11 @@ pub fn convert(a: &ConvertArgs) -> Result<()> {
             .with_context(|| a.input.display().to_string())?;
             if skipped.total() > 0 {
                 eprintln!(
-                    "{}: left out {} CAN FD, {} remote and {} extended frames with an ID of 0x7FF or less",
+                    "{}: left out {} CAN FD, {} remote, {} error and {} extended frames with an ID of 0x7FF or less",
                     a.input.display(),
                     skipped.fd,
                     skipped.remote,
+                    skipped.error,
                     skipped.extended_low_id
                 );
             }
