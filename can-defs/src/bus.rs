@@ -23,8 +23,17 @@ pub trait CanBus {
     fn recv(&mut self, now_ns: u64, wall_ns: u64) -> Recv;
     /// Sends a frame without blocking; the errno on failure.
     fn send(&mut self, f: &Frame) -> Result<(), i32>;
-    /// A fault of the bus itself, if any (bus-off, interface down).
+    /// A fault of the bus itself, if any (bus-off, interface down): of the
+    /// actuator's bus, where felbrake sends its command.
     fn fault(&self) -> Option<FaultCode>;
+    /// The buses it carries (the vehicle profile's), at least one.
+    fn buses(&self) -> usize {
+        1
+    }
+    /// A fault of bus `bus` itself (the profile's numbering), if any.
+    fn fault_of(&self, bus: usize) -> Option<FaultCode> {
+        if bus == 0 { self.fault() } else { None }
+    }
     /// Housekeeping once per cycle (reopening).
     fn maintain(&mut self, _now_ns: u64) {}
 }

@@ -270,6 +270,14 @@ impl CanBus for MultiBus {
         self.buses.get(self.actuator).and_then(CanBus::fault)
     }
 
+    fn buses(&self) -> usize {
+        self.buses.len()
+    }
+
+    fn fault_of(&self, bus: usize) -> Option<FaultCode> {
+        self.buses.get(bus).and_then(CanBus::fault)
+    }
+
     fn maintain(&mut self, now_ns: u64) {
         for b in &mut self.buses {
             b.maintain(now_ns);

@@ -149,7 +149,8 @@ struct LoopState {
     send_error_lines: OncePerSecond,
     last_weights: [f64; N_PARAMS],
     last_state: CtrlState,
-    last_bus: Option<FaultCode>,
+    /// Each bus's fault as last logged.
+    last_bus: [Option<FaultCode>; can_defs::profile::MAX_BUSES],
     last_wake: Option<u64>,
     index: u64,
 }
@@ -188,7 +189,7 @@ impl LoopState {
             send_error_lines: OncePerSecond::default(),
             last_weights: node.controller().network().params(),
             last_state: node.controller().state(),
-            last_bus: None,
+            last_bus: [None; can_defs::profile::MAX_BUSES],
             last_wake: None,
             index: 0,
         }
@@ -254,12 +255,22 @@ impl LoopState {
 
     /// The bus's fault, logged when it changes.
     fn bus_fault<B: CanBus>(&mut self, bus: &B, sink: &mut LogSink, w: &Wake) -> Option<FaultCode> {
-        let io_fault = bus.fault();
-        if io_fault != self.last_bus {
-            sink.push(Record::Event(w.mono_ns, Event::Bus { fault: io_fault }));
-            self.last_bus = io_fault;
+        // Every bus's fault is logged as it changes (a radar bus down
+        // faults only what comes from it, through its frames' timeouts);
+        // the actuator's is the cycle's.
+        for k in 0..bus.buses().min(self.last_bus.len()) {
+            let fault = bus.fault_of(k);
+            if fault != self.last_bus[k] {
+                // The index fits: a profile has at most MAX_BUSES buses.
+                let event = Event::Bus {
+                    bus: k as u8,
+                    fault,
+                };
+                sink.push(Record::Event(w.mono_ns, event));
+                self.last_bus[k] = fault;
+            }
         }
-        io_fault
+        bus.fault()
     }
 
     /// Sends the cycle's frames, each retried within the first half of
@@ -509,6 +520,73 @@ mod tests {
 
     fn frame() -> Frame {
         Frame::new(0x220, &[0; 8], 0)
+    }
+
+    /// Two buses: the actuator's (0) and a radar's (1), faulted at will.
+    struct TwoBuses([Option<FaultCode>; 2]);
+
+    impl CanBus for TwoBuses {
+        fn recv(&mut self, _now_ns: u64, _wall_ns: u64) -> Recv {
+            Recv::Empty
+        }
+        fn send(&mut self, _f: &Frame) -> Result<(), i32> {
+            Ok(())
+        }
+        fn fault(&self) -> Option<FaultCode> {
+            self.0[0]
+        }
+        fn buses(&self) -> usize {
+            2
+        }
+        fn fault_of(&self, bus: usize) -> Option<FaultCode> {
+            self.0.get(bus).copied().flatten()
+        }
+    }
+
+    #[test]
+    fn every_buss_fault_is_logged_the_actuators_is_the_cycles() {
+        let node = ControlNode::new(
+            controller::Controller::new(controller::ControllerConfig::default()),
+            controller::NodeConfig::default(),
+        );
+        let mut st = LoopState::new(&node);
+        let (mut sink, mut source) = crate::queue::channel(64, true);
+        let w = Wake {
+            deadline_ns: 0,
+            mono_ns: 5,
+            wall_ns: 5,
+            late_ns: 0,
+        };
+        let mut bus = TwoBuses([None, Some(FaultCode::BusOff)]);
+        assert_eq!(st.bus_fault(&bus, &mut sink, &w), None);
+        assert_eq!(st.bus_fault(&bus, &mut sink, &w), None);
+        bus.0 = [None, None];
+        st.bus_fault(&bus, &mut sink, &w);
+        let mut events = Vec::new();
+        while let Some(r) = source.pop() {
+            if let Record::Event(_, e) = r {
+                events.push(e);
+            }
+        }
+        assert_eq!(
+            events,
+            [
+                Event::Bus {
+                    bus: 1,
+                    fault: Some(FaultCode::BusOff)
+                },
+                Event::Bus {
+                    bus: 1,
+                    fault: None
+                }
+            ]
+        );
+        // The actuator's bus faults the cycle.
+        let bus = TwoBuses([Some(FaultCode::InterfaceDown), None]);
+        assert_eq!(
+            st.bus_fault(&bus, &mut sink, &w),
+            Some(FaultCode::InterfaceDown)
+        );
     }
 
     #[test]

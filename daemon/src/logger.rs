@@ -259,8 +259,20 @@ pub fn event_text(e: &Event) -> (u8, String) {
                 verdict_name(verdict)
             ),
         ),
-        Event::Bus { fault: Some(f) } => (level::ERROR, format!("CAN bus fault: {f:?}")),
-        Event::Bus { fault: None } => (level::INFO, "CAN bus recovered".to_string()),
+        // The first bus as before (a log on one bus reads as it always did).
+        Event::Bus {
+            bus: 0,
+            fault: Some(f),
+        } => (level::ERROR, format!("CAN bus fault: {f:?}")),
+        Event::Bus {
+            bus: 0,
+            fault: None,
+        } => (level::INFO, "CAN bus recovered".to_string()),
+        Event::Bus {
+            bus,
+            fault: Some(f),
+        } => (level::ERROR, format!("CAN bus {bus} fault: {f:?}")),
+        Event::Bus { bus, fault: None } => (level::INFO, format!("CAN bus {bus} recovered")),
         Event::SendFailed { id, errno } => (
             level::ERROR,
             format!(

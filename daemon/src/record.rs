@@ -137,6 +137,8 @@ pub enum Event {
     },
     /// The bus reported a problem, or recovered.
     Bus {
+        /// Which bus, as the vehicle profile numbers them.
+        bus: u8,
         /// The fault (None: recovered).
         fault: Option<FaultCode>,
     },
