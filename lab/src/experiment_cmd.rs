@@ -116,6 +116,18 @@ pub enum ExperimentCmd {
     },
 }
 
+/// A progress bar of `len` `unit` with their rate and the time left.
+fn progress(len: u64, unit: &str) -> ProgressBar {
+    let bar = ProgressBar::new(len);
+    bar.set_style(
+        ProgressStyle::with_template(&format!(
+            "{{bar:40}} {{pos}}/{{len}} {unit}, {{per_sec}}, {{eta}} left"
+        ))
+        .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    bar
+}
+
 fn command_line() -> String {
     let args: Vec<String> = std::env::args().skip(1).collect();
     format!("felbrake-lab {}", args.join(" "))
@@ -167,11 +179,7 @@ pub fn run(cmd: &ExperimentCmd) -> Result<()> {
             } else {
                 &[BrakeConfig::Shipped, BrakeConfig::Identified]
             };
-            let bar = ProgressBar::new((pts.len() * configs.len()) as u64);
-            bar.set_style(
-                ProgressStyle::with_template("{bar:40} {pos}/{len} runs, {per_sec}, {eta} left")
-                    .unwrap_or_else(|_| ProgressStyle::default_bar()),
-            );
+            let bar = progress((pts.len() * configs.len()) as u64, "runs");
             let w = experiment::shipped_weights()?;
             let results = plants::study(&pts, configs, w, || bar.inc(1))?;
             bar.finish();
@@ -185,11 +193,7 @@ pub fn run(cmd: &ExperimentCmd) -> Result<()> {
             cars,
             seed,
         } => {
-            let bar = ProgressBar::new(*plants + *cars);
-            bar.set_style(
-                ProgressStyle::with_template("{bar:40} {pos}/{len} plants, {per_sec}, {eta} left")
-                    .unwrap_or_else(|_| ProgressStyle::default_bar()),
-            );
+            let bar = progress(*plants + *cars, "runs");
             let trials = felbrake_lab::identify::proof::study(*plants, *seed, || bar.inc(1))?;
             let car_trials = felbrake_lab::identify::proof::car_study(*cars, *seed, || bar.inc(1))?;
             bar.finish();
@@ -216,11 +220,7 @@ pub fn run(cmd: &ExperimentCmd) -> Result<()> {
             );
             let w = experiment::shipped_weights()?;
             let pts = experiment::radar::scenes(*scenes, *seed);
-            let bar = ProgressBar::new(pts.len() as u64);
-            bar.set_style(
-                ProgressStyle::with_template("{bar:40} {pos}/{len} scenes, {per_sec}, {eta} left")
-                    .unwrap_or_else(|_| ProgressStyle::default_bar()),
-            );
+            let bar = progress(pts.len() as u64, "scenes");
             let base = vplant::Scenario::builtin("step2")?;
             let results = experiment::radar::study(&base, &pts, w, &vehicle, || bar.inc(1));
             bar.finish();
@@ -252,11 +252,7 @@ pub fn run(cmd: &ExperimentCmd) -> Result<()> {
                 .context("the paper run produced no step-2 weights")?;
             let laws = [ControlLaw::Fel, ControlLaw::FeedbackOnly, r.pid.law()];
             let pts = experiment::sweep_points(*points, *seed);
-            let bar = ProgressBar::new((2 * pts.len() * laws.len()) as u64);
-            bar.set_style(
-                ProgressStyle::with_template("{bar:40} {pos}/{len} runs, {per_sec}, {eta} left")
-                    .unwrap_or_else(|_| ProgressStyle::default_bar()),
-            );
+            let bar = progress((2 * pts.len() * laws.len()) as u64, "runs");
             let base = vplant::Scenario::builtin("step2")?;
             let results = experiment::sweep(&base, &pts, &laws, w, || bar.inc(1));
             bar.finish();

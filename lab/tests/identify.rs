@@ -23,9 +23,19 @@ fn two_drawn_actuators_are_recovered_within_the_tolerances() {
         assert!(e[5].abs() <= RELATIVE_TOL, "gain {t:?}");
         assert!(t.ok);
         // The snippet is a configuration felbrake accepts.
-        let text = Snippet::of(&t.fit, None).toml("a test");
+        let snippet = Snippet::of(&t.fit, None);
+        let text = snippet.toml("a test");
         let cfg =
             felbrake::config::Config::from_toml(&text, std::path::Path::new("brake.toml")).unwrap();
+        // The snippet applied is the snippet read back (to the TOML's
+        // three decimals).
+        let mut applied = felbrake::config::Config::default().controller;
+        snippet.apply(&mut applied);
+        let c = &cfg.controller;
+        assert!((applied.brake.mpa_per_a - c.brake.mpa_per_a).abs() < 1e-3);
+        assert!((applied.brake.i_threshold_a - c.brake.i_threshold_a).abs() < 1e-3);
+        assert!((applied.brake.hysteresis_a - c.brake.hysteresis_a).abs() < 1e-3);
+        assert!((applied.ff_preview_s - c.ff_preview_s).abs() < 1e-3);
         let b = cfg.controller.brake;
         let truth = t.truth;
         assert!((b.i_threshold_a - (truth.i_dead_a + truth.hysteresis_a / 2.0)).abs() < 0.03);

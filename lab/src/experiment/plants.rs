@@ -120,12 +120,8 @@ pub fn identified_config(
     let run = crate::identify::data::read(&path)?
         .ok_or_else(|| anyhow::anyhow!("the identification run logged no pressure"))?;
     let fit = crate::identify::fit::fit(std::slice::from_ref(&run))?;
-    let s = crate::identify::report::Snippet::of(&fit, None);
     let mut c = shipped;
-    c.brake.mpa_per_a = s.mpa_per_a;
-    c.brake.i_threshold_a = s.i_threshold_a;
-    c.brake.hysteresis_a = s.hysteresis_a;
-    c.ff_preview_s = s.ff_preview_s;
+    crate::identify::report::Snippet::of(&fit, None).apply(&mut c);
     Ok(c)
 }
 

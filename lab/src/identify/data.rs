@@ -1,7 +1,8 @@
 //! A log to a run the fit can use: the brake commands felbrake sent
 //! (`/can/tx`, decoded by the log's own vehicle profile) turned into the
 //! current the brake unit applied, and the brake pressure it measured
-//! (`/can/rx`, the frames accepted).
+//! (`/can/rx`, the frames accepted); and its control cycles, for the car's
+//! side, in the same pass.
 //!
 //! The applied current is reconstructed as the brake unit makes it: a new
 //! command is reached in a straight line over its RAMP_TIME from the
@@ -13,7 +14,7 @@ use std::path::Path;
 use anyhow::{Context, Result, bail};
 use can_defs::profile::Role;
 use felbrake::logread::LogReader;
-use felbrake::record::{FrameJson, topic};
+use felbrake::record::{CycleJson, FrameJson, topic};
 
 use super::fit::Run;
 use super::model::{CurrentTrace, DT_S};
@@ -27,16 +28,37 @@ struct Command {
     ramp_s: f64,
 }
 
-/// Reads `path` into a run; `None` when the log has no pressure signal or
-/// no commands (a car without a calibrated pressure sensor).
+/// What identification reads of a log, in one pass.
+#[derive(Debug, Clone)]
+pub struct Logged {
+    /// The commands and the pressure; `None` when the log has no pressure
+    /// signal or no commands (a car without a calibrated pressure sensor).
+    pub run: Option<Run>,
+    /// The control cycles (the car's side, [`super::decel`]).
+    pub cycles: Vec<CycleJson>,
+}
+
+/// Reads `path` into a run; see [`Logged::run`].
 pub fn read(path: &Path) -> Result<Option<Run>> {
+    Ok(read_log(path)?.run)
+}
+
+/// Reads `path` once: its frames into a run, its cycles as they are.
+pub fn read_log(path: &Path) -> Result<Logged> {
     let mut r = LogReader::open(path).with_context(|| format!("reading {}", path.display()))?;
     // Frames first: channels and metadata are known once they are met.
     let mut frames = Vec::new();
+    let mut cycles = Vec::new();
     while let Some(m) = r.next_message()? {
         let tx = match r.topic_of(&m) {
             Some(topic::CAN_TX) => true,
             Some(topic::CAN_RX) => false,
+            Some(topic::CYCLE) => {
+                let c: CycleJson = serde_json::from_slice(&m.data)
+                    .with_context(|| format!("{}: a cycle record", path.display()))?;
+                cycles.push(c);
+                continue;
+            }
             _ => continue,
         };
         let f: FrameJson = serde_json::from_slice(&m.data)
@@ -70,7 +92,7 @@ pub fn read(path: &Path) -> Result<Option<Run>> {
         }
     }
     if commands.is_empty() || samples.is_empty() {
-        return Ok(None);
+        return Ok(Logged { run: None, cycles });
     }
     if commands
         .iter()
@@ -78,7 +100,10 @@ pub fn read(path: &Path) -> Result<Option<Run>> {
     {
         bail!("{}: a brake command that does not decode", path.display());
     }
-    Ok(Some(run_of(&commands, samples)))
+    Ok(Logged {
+        run: Some(run_of(&commands, samples)),
+        cycles,
+    })
 }
 
 /// The applied current on the model's grid from the first command to the

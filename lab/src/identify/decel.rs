@@ -18,11 +18,7 @@
 //! autocorrelation as in [`super::fit`]. The brake-off deceleration is the
 //! median of the offsets: what the logs' roads gave.
 
-use std::path::Path;
-
-use anyhow::{Context, Result};
-use felbrake::logread::LogReader;
-use felbrake::record::{CycleJson, topic};
+use felbrake::record::CycleJson;
 
 /// Slowest speed a sample is taken at, m/s.
 pub const V_MIN_MPS: f64 = 2.0;
@@ -108,20 +104,6 @@ pub fn samples_of(cycles: &[CycleJson], first_stretch: usize) -> Vec<Sample> {
     out
 }
 
-/// The samples of a log's cycles.
-pub fn read(path: &Path, first_stretch: usize) -> Result<Vec<Sample>> {
-    let mut r = LogReader::open(path).with_context(|| format!("reading {}", path.display()))?;
-    let mut cycles = Vec::new();
-    while let Some(m) = r.next_message()? {
-        if r.topic_of(&m) == Some(topic::CYCLE) {
-            let c: CycleJson = serde_json::from_slice(&m.data)
-                .with_context(|| format!("{}: a cycle record", path.display()))?;
-            cycles.push(c);
-        }
-    }
-    Ok(samples_of(&cycles, first_stretch))
-}
-
 /// The fitted car side of the brake.
 #[derive(Debug, Clone, PartialEq, serde::Serialize)]
 pub struct DecelFit {
@@ -184,15 +166,7 @@ pub fn fit(samples: &[Sample]) -> Option<DecelFit> {
         .collect();
     let sse: f64 = resid.iter().map(|r| r * r).sum();
     let dof = samples.len().saturating_sub(offsets.len() + 1).max(1);
-    let rho = {
-        let cov: f64 = resid.windows(2).map(|w| w[0] * w[1]).sum();
-        if sse > 0.0 {
-            (cov / sse).clamp(0.0, 0.99)
-        } else {
-            0.0
-        }
-    };
-    let widen = ((1.0 + rho) / (1.0 - rho)).sqrt();
+    let widen = super::fit::widening(super::fit::lag1(&resid));
     let mut sorted = offsets.clone();
     sorted.sort_by(f64::total_cmp);
     Some(DecelFit {

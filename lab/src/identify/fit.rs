@@ -223,13 +223,22 @@ pub fn predict(fit: &Fit, runs: &[Run]) -> Vec<f64> {
     at.iter().map(|x| x * fit.gain_pa_per_a).collect()
 }
 
-fn lag1(r: &[f64]) -> f64 {
+/// The lag-1 autocorrelation of residuals `r`, within +-0.99.
+pub(super) fn lag1(r: &[f64]) -> f64 {
     let var: f64 = r.iter().map(|x| x * x).sum();
     if var <= 0.0 || r.len() < 3 {
         return 0.0;
     }
     let cov: f64 = r.windows(2).map(|w| w[0] * w[1]).sum();
     (cov / var).clamp(-0.99, 0.99)
+}
+
+/// How much wider an interval is than independent samples' would be, for
+/// residuals of lag-1 autocorrelation `rho`: `sqrt((1 + rho) / (1 - rho))`
+/// (the effective count is `n (1 - rho) / (1 + rho)`); 1 when negative.
+pub(super) fn widening(rho: f64) -> f64 {
+    let r = rho.max(0.0);
+    ((1.0 + r) / (1.0 - r)).sqrt()
 }
 
 /// The 95 % half-widths from the Jacobian of the six parameters.
@@ -267,7 +276,7 @@ fn intervals(pb: &mut Problem<'_>, shape: &Shape, gain: f64, sse: f64, rho: f64)
         }
     }
     let sigma2 = sse / (n.saturating_sub(6).max(1)) as f64;
-    let widen = ((1.0 + rho.max(0.0)) / (1.0 - rho.max(0.0))).sqrt();
+    let widen = widening(rho);
     let jtj = j.transpose() * &j;
     let mut out = [f64::INFINITY; 6];
     if let Some(inv) = jtj.try_inverse() {

@@ -52,9 +52,10 @@ pub fn run(a: &IdentifyArgs) -> anyhow::Result<()> {
     let mut runs = Vec::new();
     let mut samples: Vec<decel::Sample> = Vec::new();
     for p in &a.logs {
+        let logged = data::read_log(p)?;
         let first = samples.last().map_or(0, |s| s.stretch + 1);
-        samples.extend(decel::read(p, first)?);
-        match data::read(p)? {
+        samples.extend(decel::samples_of(&logged.cycles, first));
+        match logged.run {
             Some(r) => {
                 eprintln!(
                     "  {}: {:.1} s of commands, {} pressure samples",

@@ -273,7 +273,8 @@ pub fn car_trial(seed: u64, k: u64) -> Result<CarTrial> {
         let first = samples
             .last()
             .map_or(0, |s: &super::decel::Sample| s.stretch + 1);
-        samples.extend(super::decel::read(f, first)?);
+        let cycles = data::read_log(f)?.cycles;
+        samples.extend(super::decel::samples_of(&cycles, first));
     }
     let v = &sc.vehicle;
     let truth = v.brake_gain_n_per_pa * v.pad_mu_scale * 1e6 / v.total_mass_kg();

@@ -56,6 +56,18 @@ impl Snippet {
         }
     }
 
+    /// `cfg` with this snippet merged in, as felbrake.toml would have it.
+    pub fn apply(&self, cfg: &mut controller::ControllerConfig) {
+        cfg.brake.mpa_per_a = self.mpa_per_a;
+        cfg.brake.i_threshold_a = self.i_threshold_a;
+        cfg.brake.hysteresis_a = self.hysteresis_a;
+        cfg.ff_preview_s = self.ff_preview_s;
+        if let Some((b, c)) = self.decel {
+            cfg.brake.decel_per_mpa = b;
+            cfg.brake.decel_off_mps2 = c;
+        }
+    }
+
     /// As TOML for felbrake.toml.
     pub fn toml(&self, about: &str) -> String {
         format!(
