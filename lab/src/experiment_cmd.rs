@@ -128,6 +128,40 @@ fn progress(len: u64, unit: &str) -> ProgressBar {
     bar
 }
 
+/// `experiment plants`.
+fn plants(out: &std::path::Path, points: usize, seed: u64, shipped_only: bool) -> Result<()> {
+    use experiment::plants::{self, BrakeConfig};
+    let pts = plants::plant_points(points, seed);
+    let configs: &[BrakeConfig] = if shipped_only {
+        &[BrakeConfig::Shipped]
+    } else {
+        &[BrakeConfig::Shipped, BrakeConfig::Identified]
+    };
+    let bar = progress((pts.len() * configs.len()) as u64, "runs");
+    let w = experiment::shipped_weights()?;
+    let results = plants::study(&pts, configs, w, || bar.inc(1))?;
+    bar.finish();
+    plants::write(&results, out, &command_line())
+        .with_context(|| format!("writing {}", out.display()))?;
+    eprintln!("report: {}", out.join("REPORT.md").display());
+    Ok(())
+}
+
+/// `experiment identify`.
+fn identify(out: &std::path::Path, plants: u64, cars: u64, seed: u64) -> Result<()> {
+    use felbrake_lab::identify::proof;
+    let bar = progress(plants + cars, "runs");
+    let trials = proof::study(plants, seed, || bar.inc(1))?;
+    let car_trials = proof::car_study(cars, seed, || bar.inc(1))?;
+    bar.finish();
+    proof::write(&trials, &car_trials, seed, out, &command_line())
+        .with_context(|| format!("writing {}", out.display()))?;
+    let ok = trials.iter().filter(|t| t.ok).count();
+    eprintln!("  {ok} of {} plants within every tolerance", trials.len());
+    eprintln!("report: {}", out.join("REPORT.md").display());
+    Ok(())
+}
+
 fn command_line() -> String {
     let args: Vec<String> = std::env::args().skip(1).collect();
     format!("felbrake-lab {}", args.join(" "))
@@ -171,38 +205,13 @@ pub fn run(cmd: &ExperimentCmd) -> Result<()> {
             points,
             seed,
             shipped_only,
-        } => {
-            use experiment::plants::{self, BrakeConfig};
-            let pts = plants::plant_points(*points, *seed);
-            let configs: &[BrakeConfig] = if *shipped_only {
-                &[BrakeConfig::Shipped]
-            } else {
-                &[BrakeConfig::Shipped, BrakeConfig::Identified]
-            };
-            let bar = progress((pts.len() * configs.len()) as u64, "runs");
-            let w = experiment::shipped_weights()?;
-            let results = plants::study(&pts, configs, w, || bar.inc(1))?;
-            bar.finish();
-            plants::write(&results, out, &command_line())
-                .with_context(|| format!("writing {}", out.display()))?;
-            eprintln!("report: {}", out.join("REPORT.md").display());
-        }
+        } => plants(out, *points, *seed, *shipped_only)?,
         ExperimentCmd::Identify {
             out,
             plants,
             cars,
             seed,
-        } => {
-            let bar = progress(*plants + *cars, "runs");
-            let trials = felbrake_lab::identify::proof::study(*plants, *seed, || bar.inc(1))?;
-            let car_trials = felbrake_lab::identify::proof::car_study(*cars, *seed, || bar.inc(1))?;
-            bar.finish();
-            felbrake_lab::identify::proof::write(&trials, &car_trials, *seed, out, &command_line())
-                .with_context(|| format!("writing {}", out.display()))?;
-            let ok = trials.iter().filter(|t| t.ok).count();
-            eprintln!("  {ok} of {} plants within every tolerance", trials.len());
-            eprintln!("report: {}", out.join("REPORT.md").display());
-        }
+        } => identify(out, *plants, *cars, *seed)?,
         ExperimentCmd::Radar {
             out,
             scenes,

@@ -313,7 +313,20 @@ pub fn write(results: &[PlantResult], dir: &std::path::Path, command: &str) -> R
          0.05 m, jerk beyond the reference p95 <= 0.3 and max <= 1.0 m/s^3, 10 ms peak \
          jerk p95 <= 6 m/s^3.\n"
     );
-    // The worst runs, for a reader to rerun.
+    worst_runs(&mut m, results);
+    std::fs::write(dir.join("REPORT.md"), m)?;
+    let summary = serde_json::json!({ "stats": st, "runs": results.len() });
+    std::fs::write(
+        dir.join("summary.json"),
+        serde_json::to_string_pretty(&summary)? + "\n",
+    )?;
+    Ok(())
+}
+
+/// The ten feasible runs with the largest stop errors, as a table, for a
+/// reader to rerun.
+fn worst_runs(m: &mut String, results: &[PlantResult]) {
+    use std::fmt::Write as _;
     let mut worst: Vec<&PlantResult> = results.iter().filter(|r| r.plant.base.feasible).collect();
     worst.sort_by(|a, b| {
         b.result
@@ -347,11 +360,4 @@ pub fn write(results: &[PlantResult], dir: &std::path::Path, command: &str) -> R
                 .map_or("standing".to_string(), |d| format!("brakes {d:.1} m/s^2"))
         );
     }
-    std::fs::write(dir.join("REPORT.md"), m)?;
-    let summary = serde_json::json!({ "stats": st, "runs": results.len() });
-    std::fs::write(
-        dir.join("summary.json"),
-        serde_json::to_string_pretty(&summary)? + "\n",
-    )?;
-    Ok(())
 }

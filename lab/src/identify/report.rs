@@ -207,6 +207,31 @@ fn markdown(
         f.rms_pa * 1e-3,
         f.rho
     );
+    car_markdown(&mut m, car);
+    let _ = writeln!(
+        m,
+        "## The configuration\n\n`brake.toml` beside this report (merge it into \
+         felbrake.toml; `felbrake check-config` accepts it):\n\n```toml\n{}```\n",
+        snip.toml("this fit")
+    );
+    let _ = writeln!(
+        m,
+        "## How\n\nThe model: the applied current (reconstructed from the commands \
+         sent, with their ramps) delayed by the dead time, through a play operator of \
+         the loop's width and the dead band, times the gain, through a first-order lag \
+         with one time constant for building and one for releasing pressure. Least \
+         squares on every pressure sample: the gain in closed form for each shape, the \
+         five shape parameters by Nelder-Mead from four starts, restarted from the best. \
+         The intervals come from the Jacobian at the optimum (`sigma^2 (J^T J)^-1`, \
+         1.96 sigma).\n\n\
+         ![response](response.png)\n\n![loop](loop.png)\n"
+    );
+    m
+}
+
+/// The car's side of the report: what the stops gave, or that there were
+/// none.
+fn car_markdown(m: &mut String, car: Option<&DecelFit>) {
     match car {
         Some(c) => {
             let _ = writeln!(
@@ -231,25 +256,6 @@ fn markdown(
             );
         }
     }
-    let _ = writeln!(
-        m,
-        "## The configuration\n\n`brake.toml` beside this report (merge it into \
-         felbrake.toml; `felbrake check-config` accepts it):\n\n```toml\n{}```\n",
-        snip.toml("this fit")
-    );
-    let _ = writeln!(
-        m,
-        "## How\n\nThe model: the applied current (reconstructed from the commands \
-         sent, with their ramps) delayed by the dead time, through a play operator of \
-         the loop's width and the dead band, times the gain, through a first-order lag \
-         with one time constant for building and one for releasing pressure. Least \
-         squares on every pressure sample: the gain in closed form for each shape, the \
-         five shape parameters by Nelder-Mead from four starts, restarted from the best. \
-         The intervals come from the Jacobian at the optimum (`sigma^2 (J^T J)^-1`, \
-         1.96 sigma).\n\n\
-         ![response](response.png)\n\n![loop](loop.png)\n"
-    );
-    m
 }
 
 fn figures(f: &Fit, runs: &[Run], out: &Path) -> Result<()> {
